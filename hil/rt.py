@@ -1,0 +1,282 @@
+"""Real-time set-up for a daemon: each step applied where permitted, and a report of what it got.
+
+:func:`apply_rt` runs these steps in this order, each on its own; a refused step (EPERM, missing device, no
+such CPU, ...) is recorded in the :class:`RtReport` and never raises:
+
+1. ``cpu``: pin this process to one CPU (``sched_setaffinity``);
+2. ``fifo_priority``: ``SCHED_FIFO`` at that priority (``sched_setscheduler``);
+3. ``mlock``: ``mlockall(MCL_CURRENT | MCL_FUTURE)``, no page faults in the loop;
+4. ``timer_slack_ns``: ``prctl(PR_SET_TIMERSLACK)`` (the default 50 µs slack adds ~50 µs to every sleep);
+5. ``dma_latency``: hold ``/dev/cpu_dma_latency`` open at 0 (no deep C-states while the file is open);
+6. ``gc_mode``: ``gc.freeze()`` (start-up objects leave the collector's view) or ``gc.disable()``;
+7. ``keep_awake="idle-spinner"``: a child ``python -c`` busy loop at ``SCHED_IDLE`` on the same CPU, so the vCPU
+   never halts between cycles (waking a halted vCPU is the main latency source on a VM). It only runs when
+   nothing else on that CPU wants to, costs the loop nothing, and is killed with its parent by
+   ``PR_SET_PDEATHSIG`` (it also polls ``getppid``). ``PR_SET_PDEATHSIG`` fires when the *thread* that started
+   it exits: call :func:`apply_rt` from the daemon's main thread.
+
+The default ``keep_awake`` is ``"idle-spinner"``; ``tools/bench_clock.py`` measured it (see its docstring):
+with FIFO on a pinned CPU, the spinner cut the 1 kHz wake-lateness tail by one to two orders of magnitude,
+while ``dma_latency`` did not help on this VM. Both daemons call this with the same ``cpu``; each starts its own
+spinner, and two ``SCHED_IDLE`` spinners on one CPU cost no more than one.
+
+:meth:`RtReport.release` (or leaving ``with apply_rt(...) as rt:``) stops the spinner, closes the dma fd and
+undoes the gc change; scheduling, affinity and memory locks stay as they are.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import errno
+import gc
+import os
+import signal
+import struct
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from types import TracebackType
+from typing import Literal
+
+PR_SET_PDEATHSIG = 1
+PR_SET_TIMERSLACK = 29
+MCL_CURRENT = 1
+MCL_FUTURE = 2
+DMA_LATENCY_PATH = "/dev/cpu_dma_latency"
+
+# The spinner: die with the parent (prctl, then a getppid poll as a fallback), confirm the parent did not exit
+# before prctl took effect, stay SCHED_IDLE on the CPU, spin.
+_SPINNER_CODE = """\
+import ctypes, os, signal, sys
+parent, cpu = int(sys.argv[1]), int(sys.argv[2])
+try:
+    ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL, 0, 0, 0)
+except Exception:
+    pass
+if os.getppid() != parent:
+    sys.exit(0)
+try:
+    os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+except OSError:
+    pass
+if cpu >= 0:
+    os.sched_setaffinity(0, {cpu})
+n = 0
+while True:
+    n += 1
+    if n == 2000000:
+        n = 0
+        if os.getppid() != parent:
+            sys.exit(0)
+"""
+
+Status = Literal["ok", "refused", "off"]
+
+
+@dataclass(frozen=True)
+class RtOptions:
+    """What to ask for. ``None``/``False``/``"none"``/``"default"`` means: leave that part alone."""
+
+    fifo_priority: int | None = 50
+    cpu: int | None = 1
+    mlock: bool = True
+    dma_latency: bool = False
+    gc_mode: Literal["freeze", "disable", "default"] = "freeze"
+    keep_awake: Literal["none", "idle-spinner"] = "idle-spinner"
+    timer_slack_ns: int | None = 1
+
+
+@dataclass(frozen=True)
+class RtItem:
+    """One step: ``name`` (e.g. ``"sched"``), ``status`` and ``text`` as it appears in the summary."""
+
+    name: str
+    status: Status
+    text: str
+
+    @property
+    def got(self) -> bool:
+        """True when the step was asked for and applied."""
+        return self.status == "ok"
+
+
+@dataclass
+class RtReport:
+    """What :func:`apply_rt` got, step by step, plus the resources it holds until :meth:`release`."""
+
+    items: tuple[RtItem, ...]
+    spinner_pid: int | None = None
+    dma_fd: int | None = None
+    gc_mode: str = "default"
+    released: bool = field(default=False, init=False)
+
+    def item(self, name: str) -> RtItem:
+        """The step called ``name`` (``sched``, ``cpu``, ``mlock``, ``timer_slack``, ``dma_latency``, ``gc``,
+        ``keep_awake``)."""
+        for it in self.items:
+            if it.name == name:
+                return it
+        raise KeyError(name)
+
+    @property
+    def refused(self) -> tuple[RtItem, ...]:
+        """The steps that were asked for and not granted."""
+        return tuple(it for it in self.items if it.status == "refused")
+
+    def summary(self) -> str:
+        """One line, e.g. ``rt: SCHED_FIFO 50 ok, cpu1 ok, mlockall ok, ..., keep-awake idle-spinner pid 12``."""
+        return "rt: " + ", ".join(it.text for it in self.items)
+
+    def release(self) -> None:
+        """Stop the spinner, close the dma fd, undo the gc change. Idempotent; never raises."""
+        if self.released:
+            return
+        self.released = True
+        if self.spinner_pid is not None:
+            _stop_process(self.spinner_pid)
+        if self.dma_fd is not None:
+            try:
+                os.close(self.dma_fd)
+            except OSError:
+                pass
+        if self.gc_mode == "freeze":
+            gc.unfreeze()
+        elif self.gc_mode == "disable":
+            gc.enable()
+
+    def __enter__(self) -> RtReport:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.release()
+
+
+def _reason(err: BaseException) -> str:
+    """Short reason for a refused step: the errno name (EPERM, ENOENT, ...) or the exception text."""
+    if isinstance(err, OSError) and err.errno is not None:
+        return errno.errorcode.get(err.errno, str(err.errno))
+    return f"{type(err).__name__}: {err}"
+
+
+def _libc_call(name: str, *args: int) -> None:
+    """Call a libc function returning -1/errno on failure; raise OSError on failure."""
+    libc = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
+    fn = getattr(libc, name)
+    if fn(*[ctypes.c_ulong(a) for a in args]) != 0:
+        e = ctypes.get_errno()
+        raise OSError(e, os.strerror(e))
+
+
+def _stop_process(pid: int) -> None:
+    """SIGKILL ``pid`` and reap it; a process already gone is fine."""
+    try:
+        os.kill(pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+    try:
+        os.waitpid(pid, 0)
+    except ChildProcessError:
+        pass
+
+
+def _step(name: str, label: str, fn: Callable[[], object]) -> RtItem:
+    """Run ``fn()``; ``"<label> ok"``, or a ``refused`` item naming the reason if it raised."""
+    try:
+        fn()
+    except (OSError, ValueError, AttributeError) as err:
+        return RtItem(name, "refused", f"{label} refused ({_reason(err)})")
+    return RtItem(name, "ok", f"{label} ok")
+
+
+def _spawn_spinner(cpu: int | None) -> int:
+    """Start the SCHED_IDLE spinner (already SCHED_IDLE at exec, so it never competes at FIFO); its pid."""
+    where = str(-1 if cpu is None else cpu)
+    argv = [sys.executable, "-I", "-S", "-c", _SPINNER_CODE, str(os.getpid()), where]
+    try:
+        return os.posix_spawn(
+            sys.executable, argv, os.environ, scheduler=(os.SCHED_IDLE, os.sched_param(0))
+        )
+    except OSError:  # the spawn attribute is refused: start normally, the child sets SCHED_IDLE itself
+        return os.posix_spawn(sys.executable, argv, os.environ)
+
+
+def apply_rt(opts: RtOptions = RtOptions()) -> RtReport:
+    """Apply ``opts`` step by step (see the module docstring) and report; never raises for a refused step."""
+    items: list[RtItem] = []
+    spinner_pid: int | None = None
+    dma_fd: int | None = None
+    gc_applied = "default"
+
+    # Pin first, so the FIFO task and the spinner start on their CPU; report sched before cpu.
+    if opts.cpu is None:
+        cpu_item = RtItem("cpu", "off", "cpu unpinned")
+    else:
+        cpu = opts.cpu
+        cpu_item = _step("cpu", f"cpu{cpu}", lambda: os.sched_setaffinity(0, {cpu}))
+    if opts.fifo_priority is None:
+        items.append(RtItem("sched", "off", "sched default"))
+    else:
+        prio = opts.fifo_priority
+        items.append(
+            _step(
+                "sched",
+                f"SCHED_FIFO {prio}",
+                lambda: os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio)),
+            )
+        )
+    items.append(cpu_item)
+
+    if opts.mlock:
+        items.append(_step("mlock", "mlockall", lambda: _libc_call("mlockall", MCL_CURRENT | MCL_FUTURE)))
+    else:
+        items.append(RtItem("mlock", "off", "mlockall off"))
+
+    if opts.timer_slack_ns is None:
+        items.append(RtItem("timer_slack", "off", "timer slack default"))
+    else:
+        ns = opts.timer_slack_ns
+        items.append(
+            _step("timer_slack", f"slack {ns}ns", lambda: _libc_call("prctl", PR_SET_TIMERSLACK, ns, 0, 0, 0))
+        )
+
+    if opts.dma_latency:
+        try:
+            fd = os.open(DMA_LATENCY_PATH, os.O_WRONLY | os.O_CLOEXEC)
+            try:
+                os.write(fd, struct.pack("i", 0))
+            except OSError:
+                os.close(fd)
+                raise
+            dma_fd = fd
+            items.append(RtItem("dma_latency", "ok", "dma_latency 0 ok"))
+        except OSError as err:
+            items.append(RtItem("dma_latency", "refused", f"dma_latency refused ({_reason(err)})"))
+    else:
+        items.append(RtItem("dma_latency", "off", "dma_latency off"))
+
+    if opts.gc_mode == "freeze":
+        gc.freeze()
+        gc_applied = "freeze"
+        items.append(RtItem("gc", "ok", "gc frozen"))
+    elif opts.gc_mode == "disable":
+        was_enabled = gc.isenabled()
+        gc.disable()
+        gc_applied = "disable" if was_enabled else "default"
+        items.append(RtItem("gc", "ok", "gc disabled"))
+    else:
+        items.append(RtItem("gc", "off", "gc default"))
+
+    if opts.keep_awake == "idle-spinner":
+        try:
+            spinner_pid = _spawn_spinner(opts.cpu)
+            where = "" if opts.cpu is not None else " (unpinned)"
+            items.append(RtItem("keep_awake", "ok", f"keep-awake idle-spinner pid {spinner_pid}{where}"))
+        except OSError as err:
+            items.append(RtItem("keep_awake", "refused", f"keep-awake idle-spinner refused ({_reason(err)})"))
+    else:
+        items.append(RtItem("keep_awake", "off", "keep-awake none"))
+
+    return RtReport(tuple(items), spinner_pid=spinner_pid, dma_fd=dma_fd, gc_mode=gc_applied)
