@@ -1,0 +1,191 @@
+#!/usr/bin/env python3
+"""Benchmark the 1 kHz DeadlineLoop under each keep-awake / RT variant, and print a table.
+
+Usage: ``python tools/bench_clock.py [--seconds 10] [--variants sleep,fifo,fifo-spinner,fifo-dma] [--pair]``
+
+Each variant runs in a fresh child process (so no RT setting leaks from one into the next): ``apply_rt`` with
+the variant's options, then a ``DeadlineLoop`` at ``--rate-hz`` on ``MonotonicClock`` for ``--seconds``, with a
+fixed piece of Python arithmetic per cycle (``--work``, ~20 µs hot) standing in for the controller. With
+``--pair`` two such processes run at once with the same options, as the two daemons do (rows ``/a``, ``/b``).
+
+Columns: wake lateness p50/p99/p99.9/max in µs; ``>100us``: ticks woken more than 100 µs late; ``misses``:
+slots skipped (deadline passed before ``wait()`` was called); ``gap``: longest time between two wakes minus
+one period (a stall anywhere, asleep or not); compute p50/p99 of the per-cycle work; ``cpu%``: the loop's own
+CPU use (user + sys over wall time), ``spin%``: the keep-awake spinner's.
+
+Variants (``RtOptions`` + spin margin):
+
+- ``sleep``: nothing applied, plain ``time.sleep`` (margin 0) -- what a daemon gets by default;
+- ``sleep-spin``: nothing applied, sleep + 200 µs spin;
+- ``fifo``: SCHED_FIFO 50, cpu1, mlockall, gc frozen, slack 1 ns, sleep + 200 µs spin;
+- ``fifo-spinner``: ``fifo`` + the SCHED_IDLE spinner on cpu1;
+- ``fifo-dma``: ``fifo`` + ``/dev/cpu_dma_latency`` held at 0;
+- ``fifo-spinner-nospin``: ``fifo-spinner`` with margin 0 (plain sleep; the spinner alone).
+
+Measured on the 2-vCPU dev VM (Linux 6.18, Python 3.11), 10 s per variant, 1 kHz; see the report in the commit
+that set ``RtOptions.keep_awake``. Figures differ from run to run because the host pauses the VM now and then;
+the spinner's effect was consistent across runs: it removes the halted-vCPU wake-up from every cycle, which
+brings p99 from tens of µs to ~1 µs and cuts the late-tick count. ``dma_latency`` changes little on this guest
+(it has no deep C-states to forbid; the halt itself is the cost). Hence ``keep_awake="idle-spinner"`` is the
+default. Its cost is one vCPU kept busy at SCHED_IDLE (``spin%``), which anything else may preempt.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+if __package__ in (None, ""):  # run as a script: make the repository importable
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from hil.clock import DeadlineLoop, MonotonicClock  # noqa: E402
+from hil.rt import RtOptions, apply_rt  # noqa: E402
+
+_NONE = RtOptions(
+    fifo_priority=None, cpu=None, mlock=False, gc_mode="default", keep_awake="none", timer_slack_ns=None
+)
+_FIFO = RtOptions(keep_awake="none")
+VARIANTS: dict[str, tuple[RtOptions, float]] = {
+    "sleep": (_NONE, 0.0),
+    "sleep-spin": (_NONE, 200e-6),
+    "fifo": (_FIFO, 200e-6),
+    "fifo-spinner": (RtOptions(keep_awake="idle-spinner"), 200e-6),
+    "fifo-dma": (RtOptions(keep_awake="none", dma_latency=True), 200e-6),
+    "fifo-spinner-nospin": (RtOptions(keep_awake="idle-spinner"), 0.0),
+}
+DEFAULT_VARIANTS = "sleep,fifo,fifo-spinner,fifo-dma"
+
+
+def _proc_cpu_s(pid: int) -> float:
+    """utime + stime of ``pid`` in seconds (0 if it is gone)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _work(n: int) -> float:
+    acc = 0.0
+    for i in range(n):
+        acc += i * 0.5
+    return acc
+
+
+def run_child(variant: str, seconds: float, rate_hz: float, work: int) -> dict[str, object]:
+    """Run one variant in this process and return its figures."""
+    opts, margin = VARIANTS[variant]
+    report = apply_rt(opts)
+    try:
+        n = int(seconds * rate_hz)
+        loop = DeadlineLoop(1.0 / rate_hz, MonotonicClock(spin_margin_s=margin), stats_capacity=n + 16)
+        spin_pid = report.spinner_pid
+        time.sleep(0.2)  # let the spinner start
+        spin0 = _proc_cpu_s(spin_pid) if spin_pid else 0.0
+        ru0 = resource.getrusage(resource.RUSAGE_SELF)
+        w0 = time.monotonic()
+        last = None
+        gap = 0.0
+        for _ in range(n):
+            tick = loop.wait()
+            if last is not None and tick.woke - last > gap:
+                gap = tick.woke - last
+            last = tick.woke
+            _work(work)
+            loop.mark_done()
+        wall = time.monotonic() - w0
+        ru1 = resource.getrusage(resource.RUSAGE_SELF)
+        spin1 = _proc_cpu_s(spin_pid) if spin_pid else 0.0
+    finally:
+        report.release()
+    lat = loop.lateness
+    return {
+        "variant": variant,
+        "rt": report.summary(),
+        "lateness": lat.to_dict(),
+        "late100": int((lat.samples() > 100.0).sum()),
+        "misses": loop.misses,
+        "ticks": loop.ticks,
+        "gap_us": (gap - loop.period_s) * 1e6,
+        "compute": loop.compute.percentiles((50.0, 99.0)),
+        "cpu_pct": 100.0 * ((ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)) / wall,
+        "spin_pct": 100.0 * (spin1 - spin0) / wall if spin_pid else 0.0,
+    }
+
+
+def _spawn(variant: str, args: argparse.Namespace) -> subprocess.Popen[str]:
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--child", variant]
+    cmd += ["--seconds", str(args.seconds), "--rate-hz", str(args.rate_hz), "--work", str(args.work)]
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
+
+
+def _row(name: str, r: dict[str, object]) -> str:
+    lat = r["lateness"]
+    comp = r["compute"]
+    assert isinstance(lat, dict) and isinstance(comp, (list, tuple))
+    return (
+        f"{name:<22} {lat['p50']:>7.1f} {lat['p99']:>8.1f} {lat['p99_9']:>8.1f} {lat['max']:>8.0f} "
+        f"{r['late100']:>6} {r['misses']:>6} {r['gap_us']:>7.0f} {comp[0]:>6.1f} {comp[1]:>6.1f} "
+        f"{r['cpu_pct']:>5.1f} {r['spin_pct']:>5.1f}"
+    )
+
+
+HEADER = (
+    f"{'variant':<22} {'p50':>7} {'p99':>8} {'p99.9':>8} {'max':>8} {'>100us':>6} {'misses':>6} {'gap':>7} "
+    f"{'cmp50':>6} {'cmp99':>6} {'cpu%':>5} {'spin%':>5}"
+)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
+    ap.add_argument("--seconds", type=float, default=10.0, help="run time per variant (default 10)")
+    ap.add_argument("--variants", default=DEFAULT_VARIANTS, help=f"comma list of {', '.join(VARIANTS)}")
+    ap.add_argument("--rate-hz", type=float, default=1000.0)
+    ap.add_argument("--work", type=int, default=500, help="iterations of arithmetic per cycle (~20 us)")
+    ap.add_argument("--pair", action="store_true", help="two loop processes per variant, as the two daemons")
+    ap.add_argument("--json", action="store_true", help="print one JSON object per run instead of the table")
+    ap.add_argument("--child", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+
+    if args.child:
+        print(json.dumps(run_child(args.child, args.seconds, args.rate_hz, args.work)), flush=True)
+        return 0
+
+    names = [v.strip() for v in args.variants.split(",") if v.strip()]
+    unknown = [v for v in names if v not in VARIANTS]
+    if unknown:
+        known = ", ".join(VARIANTS)
+        print(f"bench_clock: unknown variant(s) {', '.join(unknown)}; known: {known}", file=sys.stderr)
+        return 2
+    print(f"# {args.rate_hz:.0f} Hz, {args.seconds:g} s per variant, work={args.work}, pair={args.pair}; "
+          "lateness/gap/compute in us")
+    if not args.json:
+        print(HEADER)
+    for v in names:
+        procs = [_spawn(v, args) for _ in range(2 if args.pair else 1)]
+        for tag, p in zip("ab", procs):
+            try:
+                out, _ = p.communicate(timeout=args.seconds + 60)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+                print(f"{v}: child {p.pid} timed out", file=sys.stderr)
+                continue
+            if p.returncode != 0 or not out.strip():
+                print(f"{v}: child exited {p.returncode}", file=sys.stderr)
+                continue
+            r = json.loads(out.strip().splitlines()[-1])
+            name = f"{v}/{tag}" if args.pair else v
+            print(json.dumps(r) if args.json else _row(name, r), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
