@@ -1,0 +1,40 @@
+"""Speed controllers: pure step functions, 1 kHz, no I/O. Build one with :func:`make_controller`."""
+
+from __future__ import annotations
+
+from hil.config import GainSet, PlantConfig
+from hil.control.base import ControlOutput, NominalModel, SpeedController
+from hil.control.pi import PiController
+from hil.control.smc import SmcController
+from hil.control.smdo import SlidingModeDisturbanceObserver
+from hil.errors import ConfigError
+
+CONTROLLERS = ("pi", "smc-sign", "smc-sat", "smc-smdo")
+
+__all__ = ["CONTROLLERS", "ControlOutput", "NominalModel", "SpeedController", "make_controller",
+           "nominal_model"]
+
+
+def nominal_model(plant: PlantConfig) -> NominalModel:
+    """The controller's nominal model: the plant's *configured* (not drifted) parameters."""
+    return NominalModel(kt_nm_per_a=plant.motor.torque_constant,
+                        inertia_kgm2=plant.mechanics.inertia_kgm2,
+                        i_max_a=plant.inverter.i_max_a,
+                        ts_s=1.0 / plant.simulation.cycle_hz)
+
+
+def make_controller(name: str, gains: GainSet, model: NominalModel) -> SpeedController:
+    """Build the named controller (one of :data:`CONTROLLERS`) from a gain set."""
+    if name == "pi":
+        return PiController(model, gains.pi.kp, gains.pi.ki)
+    if name == "smc-sign":
+        g = gains.smc_sign
+        return SmcController(model, g.c, g.k1, g.k3, g.phi, switching="sign")
+    if name == "smc-sat":
+        g = gains.smc_sat
+        return SmcController(model, g.c, g.k1, g.k3, g.phi, switching="sat")
+    if name == "smc-smdo":
+        g = gains.smc_smdo
+        obs = SlidingModeDisturbanceObserver(model, gains.observer.omega_o, gains.observer.phi0)
+        return SmcController(model, g.c, g.k1, g.k3, g.phi, switching="sat", observer=obs)
+    raise ConfigError(f"unknown controller {name!r} (known: {', '.join(CONTROLLERS)})")

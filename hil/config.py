@@ -1,0 +1,329 @@
+"""Typed, validated configuration loaded from YAML.
+
+Every file under ``config/`` maps onto a frozen pydantic model. Loading goes through :func:`load_yaml_model`,
+which turns YAML syntax errors and validation failures into one-line :class:`~hil.errors.ConfigError`
+messages naming the file and the key (``config/plant.yaml: motor.rs_ohm: Input should be greater than 0``).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, Literal, TypeVar
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from hil.errors import ConfigError
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+CONFIG_DIR = REPO_ROOT / "config"
+SCENARIO_DIR = CONFIG_DIR / "scenarios"
+DEFAULT_PLANT_CONFIG = CONFIG_DIR / "plant.yaml"
+DEFAULT_GAINS_CONFIG = CONFIG_DIR / "controllers.yaml"
+
+M = TypeVar("M", bound=BaseModel)
+
+
+class _Frozen(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+Positive = Field(gt=0)
+
+
+# --------------------------------------------------------------------------------------------- plant
+class MotorParams(_Frozen):
+    """dq PMSM parameters (paper Table 1)."""
+
+    rs_ohm: float = Field(0.48, gt=0)
+    ld_h: float = Field(3.5e-3, gt=0)
+    lq_h: float = Field(3.5e-3, gt=0)
+    flux_wb: float = Field(0.145, gt=0)
+    pole_pairs: int = Field(4, ge=1)
+    rated_power_w: float = Field(35000, gt=0)
+    rated_speed_rpm: float = Field(3000, gt=0)
+    rated_torque_nm: float = Field(150, gt=0)
+
+    @property
+    def torque_constant(self) -> float:
+        """Kt = 1.5 * p * flux  [N*m/A] (amplitude-invariant Park transform, id = 0)."""
+        return 1.5 * self.pole_pairs * self.flux_wb
+
+
+class MechanicsParams(_Frozen):
+    inertia_kgm2: float = Field(0.10, gt=0)
+    friction_nms_per_rad: float = Field(0.005, ge=0)
+
+
+class InverterParams(_Frozen):
+    vdc_v: float = Field(750.0, gt=0)
+    i_max_a: float = Field(250.0, gt=0)
+    pwm_hz: float = Field(10000.0, gt=0)
+
+    @property
+    def v_max(self) -> float:
+        """Largest dq voltage magnitude in the SVPWM linear range: Vdc / sqrt(3)."""
+        return self.vdc_v / math.sqrt(3.0)
+
+
+class CurrentLoopParams(_Frozen):
+    rate_hz: float = Field(10000.0, gt=0)
+    bandwidth_hz: float = Field(500.0, gt=0)
+    decoupling: bool = True
+
+
+class SimulationParams(_Frozen):
+    substep_hz: float = Field(20000.0, gt=0)
+    cycle_hz: float = Field(1000.0, gt=0)
+
+    @model_validator(mode="after")
+    def _integer_ratio(self) -> SimulationParams:
+        ratio = self.substep_hz / self.cycle_hz
+        if abs(ratio - round(ratio)) > 1e-9:
+            raise ValueError("substep_hz must be an integer multiple of cycle_hz")
+        return self
+
+
+class VehicleParams(_Frozen):
+    mass_kg: float = Field(1200.0, gt=0)
+    rolling_coeff: float = Field(0.012, ge=0)
+    drag_coeff: float = Field(0.30, ge=0)
+    frontal_area_m2: float = Field(2.1, ge=0)
+    air_density_kgm3: float = Field(1.2, ge=0)
+    wheel_radius_m: float = Field(0.29, gt=0)
+    gear_ratio: float = Field(7.0, gt=0)
+    gear_efficiency: float = Field(0.95, gt=0, le=1)
+    gravity_ms2: float = Field(9.81, gt=0)
+
+    @property
+    def reflected_inertia(self) -> float:
+        """Vehicle mass seen at the motor shaft: m * Rw^2 / (G^2 * eta)  [kg*m^2]."""
+        return self.mass_kg * self.wheel_radius_m**2 / (self.gear_ratio**2 * self.gear_efficiency)
+
+
+class PlantConfig(_Frozen):
+    motor: MotorParams = MotorParams()
+    mechanics: MechanicsParams = MechanicsParams()
+    inverter: InverterParams = InverterParams()
+    current_loop: CurrentLoopParams = CurrentLoopParams()
+    simulation: SimulationParams = SimulationParams()
+    vehicle: VehicleParams = VehicleParams()
+
+    @model_validator(mode="after")
+    def _rates(self) -> PlantConfig:
+        sub = self.simulation.substep_hz / self.current_loop.rate_hz
+        cyc = self.current_loop.rate_hz / self.simulation.cycle_hz
+        if abs(sub - round(sub)) > 1e-9 or round(sub) < 1:
+            raise ValueError("simulation.substep_hz must be an integer multiple of current_loop.rate_hz")
+        if abs(cyc - round(cyc)) > 1e-9 or round(cyc) < 1:
+            raise ValueError("current_loop.rate_hz must be an integer multiple of simulation.cycle_hz")
+        return self
+
+
+# ---------------------------------------------------------------------------------------- controllers
+class PiGains(_Frozen):
+    kp: float = Field(gt=0)  # A per rad/s
+    ki: float = Field(ge=0)  # A per rad
+
+
+class SmcGains(_Frozen):
+    """Integral sliding surface s = e + c*int(e); iq* = (c*e + k1*s)/a0 + k3*sw(s/phi) [+ d_hat/a0]."""
+
+    c: float = Field(ge=0)  # 1/s, integral weight of the surface
+    k1: float = Field(ge=0)  # 1/s, proportional reaching law
+    k3: float = Field(ge=0)  # A, switching gain
+    phi: float = Field(gt=0)  # rad/s, boundary layer (smc-sat, smc-smdo)
+
+
+class ObserverGains(_Frozen):
+    """SMDO: l1 = 2*wo*phi0, l2 = wo^2*phi0 (see README)."""
+
+    omega_o: float = Field(gt=0)  # rad/s, observer bandwidth
+    phi0: float = Field(gt=0)  # rad/s, observer boundary layer
+
+
+class GainSet(_Frozen):
+    description: str = ""
+    pi: PiGains
+    smc_sign: SmcGains = Field(alias="smc-sign")
+    smc_sat: SmcGains = Field(alias="smc-sat")
+    smc_smdo: SmcGains = Field(alias="smc-smdo")
+    observer: ObserverGains
+
+
+class GainsFile(_Frozen):
+    default: str
+    sets: dict[str, GainSet]
+
+    @model_validator(mode="after")
+    def _default_exists(self) -> GainsFile:
+        if self.default not in self.sets:
+            raise ValueError(f"default gain set {self.default!r} is not one of {sorted(self.sets)}")
+        return self
+
+
+# ------------------------------------------------------------------------------------------ scenarios
+class SpeedPoint(_Frozen):
+    t: float = Field(ge=0)
+    rpm: float = Field(ge=-12000, le=12000)
+    ramp_s: float = Field(0.0, ge=0)  # 0 = step
+
+
+class LoadPoint(_Frozen):
+    t: float = Field(ge=0)
+    nm: float = Field(ge=-600, le=600)
+    ramp_s: float = Field(0.0, ge=0)
+
+
+class GradePoint(_Frozen):
+    t: float = Field(ge=0)
+    pct: float = Field(ge=-40, le=40)
+    ramp_s: float = Field(0.0, ge=0)
+
+
+class ParamEvent(_Frozen):
+    """A change of the plant's true parameters; the controller keeps its nominal values."""
+
+    t: float = Field(ge=0)
+    inertia_kgm2: float | None = Field(None, gt=0)
+    rs_ohm: float | None = Field(None, gt=0)
+    flux_wb: float | None = Field(None, gt=0)
+    vdc_v: float | None = Field(None, gt=0)
+
+
+class MetricWindows(_Frozen):
+    """Which events the metrics look at; a metric whose event is absent is reported as null."""
+
+    speed_step_t: float | None = None
+    load_step_t: float | None = None
+    observer_t: float | None = None
+    steady_window_s: float = Field(0.2, gt=0)
+
+
+class FaultEvent(_Frozen):
+    t: float = Field(ge=0)
+    kind: str
+    duration_s: float = Field(0.0, ge=0)
+    target: str | None = None
+    value: float | None = None
+
+
+class Scenario(_Frozen):
+    name: str
+    description: str = ""
+    duration_s: float = Field(gt=0, le=3600)
+    load: Literal["bench", "vehicle"] = "bench"
+    speed_ref: tuple[SpeedPoint, ...] = Field(min_length=1)
+    load_torque: tuple[LoadPoint, ...] = ()
+    grade: tuple[GradePoint, ...] = ()
+    params: tuple[ParamEvent, ...] = ()
+    faults: tuple[FaultEvent, ...] = ()
+    metrics: MetricWindows = MetricWindows()
+    paper_figure: str | None = None
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Scenario:
+        for key in ("speed_ref", "load_torque", "grade", "params", "faults"):
+            times = [p.t for p in getattr(self, key)]
+            if times != sorted(times):
+                raise ValueError(f"{key}: events must be in time order")
+            if times and times[-1] > self.duration_s:
+                raise ValueError(f"{key}: event at t={times[-1]} s is after duration_s={self.duration_s}")
+        if self.load == "vehicle" and self.load_torque:
+            raise ValueError("load_torque is for load: bench; a vehicle load comes from the road (grade)")
+        if self.load == "bench" and self.grade:
+            raise ValueError("grade needs load: vehicle")
+        return self
+
+
+# -------------------------------------------------------------------------------------------- loading
+def _format_validation_error(path: Path, err: ValidationError) -> str:
+    first = err.errors()[0]
+    loc = ".".join(str(p) for p in first["loc"]) or "(top level)"
+    more = len(err.errors()) - 1
+    got = ""
+    if "input" in first and not isinstance(first["input"], (dict, list)):
+        got = f" (got {first['input']!r})"
+    tail = f" (+{more} more)" if more else ""
+    return f"{_display(path)}: {loc}: {first['msg']}{got}{tail}"
+
+
+def _display(path: Path) -> str:
+    try:
+        return str(path.resolve().relative_to(REPO_ROOT))
+    except ValueError:
+        return str(path)
+
+
+def read_yaml(path: Path) -> Any:
+    """Parse one YAML file; errors name the file (and line for syntax errors)."""
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{_display(Path(path))}: no such file") from None
+    except OSError as exc:
+        raise ConfigError(f"{_display(Path(path))}: cannot read: {exc.strerror}") from None
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" line {mark.line + 1}" if mark is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ConfigError(f"{_display(Path(path))}:{where}: invalid YAML: {problem}") from None
+
+
+def load_yaml_model(path: Path, model: type[M], *, overrides: dict[str, Any] | None = None) -> M:
+    """Load ``path`` into ``model``; raise ConfigError naming the file and key on any problem."""
+    data = read_yaml(path)
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{_display(Path(path))}: expected a mapping at the top level, got {type(data).__name__}")
+    if overrides:
+        data = {**data, **overrides}
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(_format_validation_error(Path(path), exc)) from None
+
+
+def load_plant_config(path: Path | None = None) -> PlantConfig:
+    return load_yaml_model(path or DEFAULT_PLANT_CONFIG, PlantConfig)
+
+
+def load_gains(path: Path | None = None) -> GainsFile:
+    return load_yaml_model(path or DEFAULT_GAINS_CONFIG, GainsFile)
+
+
+def gain_set(name: str | None = None, path: Path | None = None) -> tuple[str, GainSet]:
+    """Return (name, gains) of a named gain set; ``None`` picks the file's default."""
+    gains = load_gains(path)
+    chosen = name or gains.default
+    if chosen not in gains.sets:
+        raise ConfigError(f"unknown gain set {chosen!r} (known: {', '.join(sorted(gains.sets))})")
+    return chosen, gains.sets[chosen]
+
+
+def scenario_names() -> list[str]:
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.yaml"))
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Load a scenario by name (``paper-load-step``) or by path to a YAML file."""
+    candidate = Path(name_or_path)
+    if candidate.suffix in (".yaml", ".yml") or candidate.exists():
+        path = candidate
+    else:
+        path = SCENARIO_DIR / f"{name_or_path}.yaml"
+        if not path.exists():
+            raise ConfigError(
+                f"unknown scenario {str(name_or_path)!r} (known: {', '.join(scenario_names())})"
+            )
+    data = read_yaml(path)
+    if isinstance(data, dict):
+        data.setdefault("name", path.stem)
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(_format_validation_error(path, exc)) from None

@@ -1,0 +1,28 @@
+"""PI speed controller with conditional-integration anti-windup."""
+
+from __future__ import annotations
+
+from hil.control.base import (RAD_S_PER_RPM, ControlOutput, NominalModel, clamp,
+                              integrate_unless_winding_up)
+
+
+class PiController:
+    """iq* = kp*e + ki*int(e), e = w* - w [rad/s]; |iq*| <= I_max."""
+
+    name = "pi"
+
+    def __init__(self, model: NominalModel, kp: float, ki: float) -> None:
+        self.model = model
+        self.kp = kp
+        self.ki = ki
+        self.integ = 0.0  # A
+
+    def reset(self, speed_rpm: float = 0.0) -> None:
+        self.integ = 0.0
+
+    def step(self, speed_ref_rpm: float, speed_rpm: float, iq_meas_a: float) -> ControlOutput:
+        e = (speed_ref_rpm - speed_rpm) * RAD_S_PER_RPM
+        lim = self.model.i_max_a
+        unsat = self.kp * e + self.integ
+        self.integ = integrate_unless_winding_up(self.integ, self.ki * self.model.ts_s * e, unsat, lim)
+        return ControlOutput(clamp(unsat, lim), 0.0, 0.0, 0.0)

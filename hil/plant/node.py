@@ -1,0 +1,132 @@
+"""The plant daemon's logic without I/O: scenario inputs, the latched command, the inverter's state
+machine and the per-cycle record. The in-process simulation and the bus daemon both drive this class, so
+one model of time serves every transport:
+
+    cycle k:  sample sensors at t_k -> INV_Feedback (and VCU_SpeedRequest every 10th cycle)
+              advance the physics over [t_k, t_k+1) with the command latched in cycle k-1
+              latch the command that answers feedback k (it is applied in cycle k+1)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+
+from hil.config import PlantConfig, Scenario
+from hil.plant.system import Plant
+from hil.scenario import Schedule
+
+RECORD_FIELDS = ("t", "speed", "speed_ref", "iq", "id", "iq_ref", "id_ref", "torque", "load_torque",
+                 "d_true", "vehicle_speed", "grade", "inv_state", "voltage_limited")
+
+
+class InverterState(IntEnum):
+    INIT = 0
+    RUN = 1
+    SAFE = 2
+    FAULT = 3
+
+
+@dataclass
+class SensorFaults:
+    """Plant-side sensor faults (scenario events or `hil fault`)."""
+
+    speed_offset_rpm: float = 0.0
+    speed_noise_rpm: float = 0.0
+    speed_stuck: bool = False
+    stuck_value_rpm: float = 0.0
+    rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
+
+
+class PlantNode:
+    """Plant + schedule + latched command + record; no sockets, no clock."""
+
+    def __init__(self, cfg: PlantConfig, scenario: Scenario, *, vcu_period_cycles: int = 10) -> None:
+        self.cfg = cfg
+        self.scenario = scenario
+        self.plant = Plant(cfg, scenario.load)
+        self.schedule = Schedule.build(scenario, 1.0 / cfg.simulation.cycle_hz)
+        self.vcu_period = vcu_period_cycles
+        self.iq_cmd = 0.0
+        self.id_cmd = 0.0
+        self.enabled = True
+        self.state = InverterState.RUN
+        self.sensor = SensorFaults()
+        n = self.schedule.n_cycles
+        self.record = {name: np.zeros(n) for name in RECORD_FIELDS}
+        self.k = 0
+
+    @property
+    def n_cycles(self) -> int:
+        return self.schedule.n_cycles
+
+    # --------------------------------------------------------------- frames out
+    def feedback(self) -> dict[str, float]:
+        """INV_Feedback payload: the sensors at t_k."""
+        x = self.plant
+        speed = x.speed_rpm
+        s = self.sensor
+        if s.speed_stuck:
+            speed = s.stuck_value_rpm
+        else:
+            speed += s.speed_offset_rpm
+            if s.speed_noise_rpm:
+                speed += float(s.rng.normal(0.0, s.speed_noise_rpm))
+        return {"Fb_Speed": speed, "Fb_Iq": x.i_q, "Fb_Id": x.i_d}
+
+    def speed_request(self, k: int) -> dict[str, float] | None:
+        """VCU_SpeedRequest payload when due at cycle k (rest-of-bus VCU), else None."""
+        if k % self.vcu_period:
+            return None
+        return {"SpeedReq_Speed": self.schedule.speed_ref_rpm[k], "SpeedReq_Enable": 1}
+
+    # --------------------------------------------------------------- command in
+    def latch(self, iq_ref: float, id_ref: float, enable: bool = True) -> None:
+        """Latch the command that will be applied over the next cycle."""
+        self.iq_cmd = iq_ref
+        self.id_cmd = id_ref
+        self.enabled = enable
+
+    def enter_safe_state(self) -> None:
+        """No valid command: torque to zero (gate block), flagged in INV_Status."""
+        self.state = InverterState.SAFE
+        self.iq_cmd = 0.0
+        self.id_cmd = 0.0
+        self.enabled = False
+
+    def resume(self) -> None:
+        self.state = InverterState.RUN
+
+    # --------------------------------------------------------------- physics
+    def advance(self, k: int) -> None:
+        """Record the state at t_k, then advance the physics over cycle k."""
+        sched = self.schedule
+        event = sched.param_events.get(k)
+        if event is not None:
+            self.plant.set_params(inertia_kgm2=event.inertia_kgm2, rs_ohm=event.rs_ohm,
+                                  flux_wb=event.flux_wb, vdc_v=event.vdc_v)
+        p = self.plant
+        enabled = self.enabled and self.state == InverterState.RUN
+        r = self.record
+        r["t"][k] = sched.t[k]
+        r["speed"][k] = p.speed_rpm
+        r["speed_ref"][k] = sched.speed_ref_rpm[k]
+        r["iq"][k] = p.i_q
+        r["id"][k] = p.i_d
+        r["iq_ref"][k] = self.iq_cmd if enabled else 0.0
+        r["id_ref"][k] = self.id_cmd if enabled else 0.0
+        r["inv_state"][k] = float(self.state)
+        p.step_cycle(self.iq_cmd, self.id_cmd, enabled, sched.load_torque_nm[k], sched.grade_pct[k])
+        r["torque"][k] = p.torque_nm
+        r["load_torque"][k] = p.load_nm
+        r["d_true"][k] = p.load_nm + p.friction * p.speed_rad_s
+        r["vehicle_speed"][k] = p.vehicle_speed_kmh
+        r["grade"][k] = sched.grade_pct[k]
+        r["voltage_limited"][k] = p.voltage_limited
+        self.k = k + 1
+
+    def trimmed_record(self) -> dict[str, np.ndarray]:
+        """The record up to the last advanced cycle (a run can stop early)."""
+        return {name: arr[: self.k].copy() for name, arr in self.record.items()}

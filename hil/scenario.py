@@ -1,0 +1,60 @@
+"""Scenario schedules: what the reference, the load, the road and the plant parameters do over time.
+
+A :class:`~hil.config.Scenario` is declarative (YAML); :class:`Schedule` turns it into per-cycle values
+so that every transport (in-process, lock-step bus, real-time bus) sees exactly the same inputs at cycle k.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from hil.config import ParamEvent, Scenario
+
+
+def piecewise(points: Sequence[tuple[float, float, float]], t: np.ndarray, initial: float = 0.0) -> np.ndarray:
+    """Evaluate held values with optional linear ramps: points are (t_start, value, ramp_s)."""
+    out = np.full(t.shape, initial, dtype=float)
+    current = initial
+    for t0, value, ramp in points:
+        if ramp > 0.0:
+            frac = np.clip((t - t0) / ramp, 0.0, 1.0)
+            seg = current + (value - current) * frac
+            out = np.where(t >= t0, seg, out)
+        else:
+            out = np.where(t >= t0, value, out)
+        current = value
+    return out
+
+
+@dataclass
+class Schedule:
+    """Per-cycle inputs of a scenario at the cycle times t_k = k * cycle_s."""
+
+    scenario: Scenario
+    cycle_s: float
+    t: np.ndarray
+    speed_ref_rpm: list[float]
+    load_torque_nm: list[float]
+    grade_pct: list[float]
+    param_events: dict[int, ParamEvent]
+
+    @classmethod
+    def build(cls, scenario: Scenario, cycle_s: float) -> Schedule:
+        n = int(round(scenario.duration_s / cycle_s))
+        t = np.arange(n) * cycle_s
+        # event times are snapped to the cycle grid (round half up, tolerant of float noise)
+        def snap(x: float) -> float:
+            return np.floor(x / cycle_s + 0.5 + 1e-9) * cycle_s
+
+        ref = piecewise([(snap(p.t), p.rpm, p.ramp_s) for p in scenario.speed_ref], t)
+        load = piecewise([(snap(p.t), p.nm, p.ramp_s) for p in scenario.load_torque], t)
+        grade = piecewise([(snap(p.t), p.pct, p.ramp_s) for p in scenario.grade], t)
+        events = {int(np.floor(e.t / cycle_s + 0.5 + 1e-9)): e for e in scenario.params}
+        return cls(scenario, cycle_s, t, ref.tolist(), load.tolist(), grade.tolist(), events)
+
+    @property
+    def n_cycles(self) -> int:
+        return len(self.t)
