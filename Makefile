@@ -28,3 +28,4 @@ bench: $(STAMP)
 
 clean:
 	rm -rf out .pytest_cache
+	find hil -name "*.nb[ic]" -delete  # numba caches: stale when a kernel's callee changes

@@ -1,4 +1,4 @@
-"""The inverter firmware's dq current PI: decoupling feed-forward, anti-windup by back-calculation.
+"""The inverter firmware's dq current PI: decoupling feed-forward, anti-windup by clamping.
 
 Gains by pole-zero cancellation from the *nominal* machine: Kp = wc*L, Ki = wc*Rs, so the closed current
 loop is first order with bandwidth wc (default 2*pi*500 rad/s). The firmware keeps nominal parameters
@@ -34,13 +34,14 @@ def current_pi_step(id_ref: float, iq_ref: float, i_d: float, i_q: float, w_e: f
     if decouple:
         ff_d = -w_e * lq0 * i_q
         ff_q = w_e * (ld0 * i_d + flux0)
-    integ_d += ki_d * ts * e_d
-    integ_q += ki_q * ts * e_q
-    vd_u = kp_d * e_d + integ_d + ff_d
-    vq_u = kp_q * e_q + integ_q + ff_q
+    new_d = integ_d + ki_d * ts * e_d
+    new_q = integ_q + ki_q * ts * e_q
+    vd_u = kp_d * e_d + new_d + ff_d
+    vq_u = kp_q * e_q + new_q + ff_q
     vd, vq, limited = limit_voltage(vd_u, vq_u, v_max)
-    if limited:
-        # back-calculation: remove from the integrators what the inverter could not apply
-        integ_d += vd - vd_u
-        integ_q += vq - vq_u
-    return vd, vq, integ_d, integ_q, limited
+    # clamping: an axis whose output was cut keeps its integrator if integrating would push further
+    if vd != vd_u and (vd_u - vd) * e_d > 0.0:
+        new_d = integ_d
+    if vq != vq_u and (vq_u - vq) * e_q > 0.0:
+        new_q = integ_q
+    return vd, vq, new_d, new_q, limited
