@@ -1,0 +1,260 @@
+"""Open the CAN bus named by ``--bus``; drop a node's own frames echoed back by the transport.
+
+Spec syntax (:func:`parse_bus_spec`)::
+
+    vcan0, can0                        bare name = socketcan channel
+    socketcan:vcan0                    any python-can interface, then ':', then its channel
+    udp_multicast:239.74.163.2[:port]  (fd=False added; only inside a private netns, see netns.py)
+    virtual:name                       in-process
+    pcan:PCAN_USBBUS1, ...
+    ""                                 python-can's own config (~/can.conf, CAN_INTERFACE, CAN_CHANNEL...)
+"""
+
+from __future__ import annotations
+
+import errno
+import ipaddress
+import os
+import socket
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from typing import Any
+
+import can
+import can.interfaces
+import can.util
+
+from hil.canbus import netns
+from hil.errors import BusError, ConfigError
+
+__all__ = ["BusSpec", "parse_bus_spec", "open_bus", "FilteredBus", "vcan_available", "socketcan_supported",
+           "DEFAULT_MULTICAST_GROUP"]
+
+DEFAULT_MULTICAST_GROUP = "239.74.163.2"
+_ALLOW_ENV = "HIL_ALLOW_MULTICAST"
+
+
+@dataclass(frozen=True)
+class BusSpec:
+    """A parsed ``--bus``: python-can ``interface``, ``channel`` and extra constructor ``kwargs``."""
+
+    interface: str
+    channel: Any
+    kwargs: dict[str, Any] = field(default_factory=dict)
+
+    def __str__(self) -> str:
+        port = self.kwargs.get("port")
+        if port is None:
+            return f"{self.interface}:{self.channel}"
+        group = f"[{self.channel}]" if ":" in str(self.channel) else self.channel
+        return f"{self.interface}:{group}:{port}"
+
+
+def _known() -> str:
+    return ", ".join(sorted(can.interfaces.VALID_INTERFACES))
+
+
+def _multicast_channel(spec: str, rest: str) -> tuple[str, dict[str, Any]]:
+    """Split ``group[:port]`` (IPv6: ``group`` or ``[group]:port``) and check it is a multicast group."""
+    kwargs: dict[str, Any] = {"fd": False}
+    group, port = rest or DEFAULT_MULTICAST_GROUP, None
+    if group.startswith("["):
+        group, _, tail = group[1:].partition("]")
+        port = tail[1:] if tail.startswith(":") else (tail or None)
+    elif group.count(":") == 1:
+        group, port = group.split(":")
+    try:
+        if not ipaddress.ip_address(group).is_multicast:
+            raise ValueError
+    except ValueError:
+        raise ConfigError(f"--bus {spec!r}: {group!r} is not an IP multicast group "
+                          f"(e.g. udp_multicast:{DEFAULT_MULTICAST_GROUP})") from None
+    if port is not None:
+        if not port.isdigit() or not 0 < int(port) < 65535:
+            raise ConfigError(f"--bus {spec!r}: port {port!r} must be a number 1..65534")
+        kwargs["port"] = int(port)
+    return group, kwargs
+
+
+def parse_bus_spec(spec: str) -> BusSpec:
+    """Parse a ``--bus`` value (syntax in the module docstring). Bad specs raise one-line ConfigError."""
+    spec = spec.strip()
+    if not spec:
+        try:
+            cfg = dict(can.util.load_config())
+        except Exception as exc:  # CanInterfaceNotImplementedError, ValueError from bad port/state
+            if '"None"' not in str(exc):  # python-can: 'Unknown interface type "None"' = none configured
+                raise ConfigError(f"--bus '': python-can config is unusable: {exc}") from None
+            cfg = {}
+        interface = cfg.pop("interface", None)
+        if not interface:
+            raise ConfigError("--bus '': no interface in python-can's config (set CAN_INTERFACE or "
+                              "~/can.conf [default] interface=...), or pass e.g. --bus vcan0")
+        return BusSpec(interface, cfg.pop("channel", None), cfg)
+    if spec == "auto":
+        raise ConfigError("--bus 'auto' is resolved by `hil run` (vcan0 if present, else udp_multicast in "
+                          "a private network namespace); daemons need a concrete bus")
+    interface, sep, channel = spec.partition(":")
+    if not sep:
+        return BusSpec("socketcan", spec)
+    if interface not in can.interfaces.VALID_INTERFACES:
+        raise ConfigError(f"--bus {spec!r}: unknown python-can interface {interface!r} (known: {_known()})")
+    if interface == "udp_multicast":
+        group, kwargs = _multicast_channel(spec, channel)
+        return BusSpec(interface, group, kwargs)
+    if interface == "socketcan" and not channel:
+        raise ConfigError(f"--bus {spec!r}: socketcan needs a channel, e.g. socketcan:vcan0")
+    return BusSpec(interface, channel or None)
+
+
+def socketcan_supported() -> bool:
+    """True if the kernel accepts raw CAN sockets."""
+    try:
+        socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
+    except (OSError, AttributeError):
+        return False
+    return True
+
+
+def vcan_available(channel: str = "vcan0") -> bool:
+    """True if raw CAN sockets work and ``channel`` exists in this network namespace."""
+    if not socketcan_supported():
+        return False
+    try:
+        socket.if_nametoindex(channel)
+    except OSError:
+        return False
+    return True
+
+
+def _check_socketcan(spec: str, channel: str) -> None:
+    try:
+        socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
+    except AttributeError:
+        raise BusError(f"--bus {spec!r}: this platform has no SocketCAN (Linux only)") from None
+    except OSError as exc:
+        if exc.errno in (errno.EAFNOSUPPORT, errno.EPROTONOSUPPORT):
+            raise BusError(
+                f"--bus {spec!r}: this kernel has no SocketCAN support (socket(AF_CAN): {exc.strerror}); "
+                f"use --bus udp_multicast:{DEFAULT_MULTICAST_GROUP} inside a private network namespace "
+                f"(see tools/run-tests.sh) or `hil run --bus auto`") from None
+        raise BusError(f"--bus {spec!r}: cannot open a CAN socket: {exc}") from None
+    try:
+        socket.if_nametoindex(channel)
+    except OSError:
+        if channel.startswith("vcan"):
+            raise BusError(f"{channel} does not exist: create it with `sudo tools/vcan-up.sh {channel}` "
+                           f"(modprobe vcan; ip link add dev {channel} type vcan; ip link set up {channel})"
+                           ) from None
+        raise BusError(f"{channel} does not exist (no such network interface; see `ip link`)") from None
+
+
+class FilteredBus(can.BusABC):
+    """Wraps a bus and drops received frames whose (11-bit) ID is in ``own_ids``.
+
+    udp_multicast delivers every frame back to its sender; a node passes its TX IDs here so that it only
+    sees the peers' frames, the same as on socketcan. Everything else is delegated to the wrapped bus
+    (``inner``), including periodic sending (so socketcan keeps its kernel BCM tasks) and filters.
+    ``own_dropped`` counts the dropped echoes.
+    """
+
+    def __init__(self, inner: can.BusABC, own_ids: Iterable[int]) -> None:
+        self.inner = inner
+        self.own_ids = frozenset(own_ids)
+        self.own_dropped = 0
+        self._ready = False
+        super().__init__(channel=getattr(inner, "channel", None))
+        self._ready = True
+        self.channel_info = f"{inner.channel_info} (own IDs dropped: {sorted(self.own_ids)})"
+        self._can_protocol = inner.protocol
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """Next frame with a foreign ID, or None after ``timeout`` seconds (None: wait forever)."""
+        inner_recv, own = self.inner.recv, self.own_ids
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            msg = inner_recv(timeout)
+            if msg is None or msg.arbitration_id not in own or msg.is_extended_id:
+                return msg
+            self.own_dropped += 1
+            if deadline is not None:
+                timeout = max(0.0, deadline - time.monotonic())
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return self.recv(timeout), True
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.inner.send(msg, timeout)
+
+    def _send_periodic_internal(self, msgs: Any, period: float, duration: float | None = None,
+                                autostart: bool = True, modifier_callback: Any = None) -> Any:
+        return self.inner._send_periodic_internal(msgs, period, duration, autostart, modifier_callback)
+
+    def set_filters(self, filters: Any = None) -> None:
+        if self._ready:
+            self.inner.set_filters(filters)
+
+    @property
+    def filters(self) -> Any:  # type: ignore[override]
+        return self.inner.filters
+
+    @filters.setter
+    def filters(self, filters: Any) -> None:
+        self.inner.set_filters(filters)
+
+    @property
+    def state(self) -> can.BusState:  # type: ignore[override]
+        return self.inner.state
+
+    @state.setter
+    def state(self, new_state: can.BusState) -> None:
+        self.inner.state = new_state
+
+    def fileno(self) -> int:
+        return self.inner.fileno()
+
+    def flush_tx_buffer(self) -> None:
+        self.inner.flush_tx_buffer()
+
+    def shutdown(self) -> None:
+        if self._is_shutdown:
+            return
+        super().shutdown()
+        self.inner.shutdown()
+
+
+def open_bus(spec: str | BusSpec, *, receive_own: bool = False, own_tx_ids: Iterable[int] = ()) -> can.BusABC:
+    """Open the bus ``spec`` (a ``--bus`` string or a :class:`BusSpec`).
+
+    :param receive_own: deliver this bus's own transmissions back to it (socketcan/virtual
+        ``receive_own_messages``; udp_multicast echoes anyway). When True, ``own_tx_ids`` is ignored.
+    :param own_tx_ids: IDs this node sends; received frames with these IDs are dropped
+        (:class:`FilteredBus`), which removes udp_multicast's echo and gives every transport the same view.
+
+    Refuses udp_multicast outside a private network namespace (:func:`hil.canbus.netns.is_private_netns`)
+    unless the environment sets ``HIL_ALLOW_MULTICAST=1``. Failures raise one-line BusError/ConfigError.
+    """
+    bs = spec if isinstance(spec, BusSpec) else parse_bus_spec(spec)
+    text = spec if isinstance(spec, str) else str(bs)
+    kwargs = dict(bs.kwargs)
+    if bs.interface == "socketcan":
+        _check_socketcan(text, str(bs.channel))
+    if bs.interface == "udp_multicast":
+        if not netns.is_private_netns() and os.environ.get(_ALLOW_ENV) != "1":
+            raise BusError(f"--bus {text!r}: refusing udp_multicast outside a private network namespace "
+                           f"(this one has interfaces besides lo, so multicast could leave the machine); run "
+                           f"inside `unshare -n` with lo set up (tools/run-tests.sh, `hil run --bus auto`) "
+                           f"or set {_ALLOW_ENV}=1 if you really mean it")
+    elif receive_own:
+        kwargs["receive_own_messages"] = True
+    try:
+        bus = can.Bus(interface=bs.interface, channel=bs.channel, **kwargs)
+    except (can.CanError, OSError, ImportError, ValueError, TypeError) as exc:
+        text_exc = " ".join(str(exc).split()) or type(exc).__name__
+        raise BusError(f"--bus {text!r}: cannot open {bs.interface} channel {bs.channel!r}: {text_exc}") from None
+    own = frozenset(own_tx_ids)
+    if receive_own or not own:
+        return bus
+    return FilteredBus(bus, own)
+
