@@ -49,7 +49,7 @@ class CtrlNode:
         self.last_sliding = out.sliding
         self._record(k, speed, out.iq_ref_a, out.d_hat_nm, out.sliding)
         return {"CurrentCmd_IqRef": out.iq_ref_a, "CurrentCmd_IdRef": out.id_ref_a,
-                "CurrentCmd_Enable": 1}
+                "CurrentCmd_Enable": 1, "CurrentCmd_FbEcho": k % 16}
 
     def on_feedback_lost(self) -> dict[str, float]:
         """No valid feedback within the timeout: zero command and FAULT."""

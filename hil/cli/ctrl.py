@@ -1,0 +1,51 @@
+"""`hil-ctrl --bus SPEC --controller NAME`: the speed-controller daemon (the device under test)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from hil.cli.common import add_controller_args, add_plant_args, run_main
+from hil.daemon.common import Say, add_common_daemon_args, outputs_from_args, rt_from_args
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="hil-ctrl",
+        description="The motor control unit's speed loop on a CAN bus: answers every INV_Feedback frame "
+                    "with an MCU_CurrentCmd, publishes its status and timing. Runs until SIGINT/SIGTERM "
+                    "(or --duration).")
+    add_common_daemon_args(p)
+    add_controller_args(p)
+    add_plant_args(p)
+    p.add_argument("--fb-timeout-ms", type=float, default=5.0, metavar="MS",
+                   help="no valid feedback for this long -> FAULT, zero command (default: 5 ms)")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="exit after S seconds")
+    return p
+
+
+def _body(args: argparse.Namespace) -> int:
+    from hil.config import gain_set, load_plant_config
+    from hil.control import make_controller, nominal_model
+    from hil.daemon.ctrl import CtrlDaemon, CtrlSettings
+    from hil.errors import ConfigError
+
+    if args.fb_timeout_ms <= 0:
+        raise ConfigError("--fb-timeout-ms must be > 0")
+    cfg = load_plant_config(Path(args.config) if args.config else None)
+    _, gains = gain_set(args.gains, Path(args.gains_file) if args.gains_file else None)
+    controller = make_controller(args.controller, gains, nominal_model(cfg))
+    settings = CtrlSettings(bus=args.bus, lockstep=args.lockstep, fb_timeout_s=args.fb_timeout_ms / 1e3,
+                            duration_s=args.duration, cycle_s=1.0 / cfg.simulation.cycle_hz, dbc=args.dbc,
+                            rt=rt_from_args(args), outputs=outputs_from_args(args))
+    return CtrlDaemon(controller, settings, Say("hil-ctrl", args.quiet)).run()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return run_main(_body, build_parser(), argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,174 @@
+"""What both daemons share at the I/O edge: signals, outputs, bus accounting, the status summary."""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import can
+
+from hil.rt import RtOptions
+
+BITRATE = 500_000
+
+
+def worst_case_frame_bits(dlc: int) -> int:
+    """Classical CAN, 11-bit ID: bits on the wire incl. worst-case stuffing and 3 bits interframe space."""
+    return 47 + 8 * dlc + (34 + 8 * dlc - 1) // 4
+
+
+class Stop(Exception):
+    """Raised in the loop by the SIGINT/SIGTERM handler: stop cleanly."""
+
+
+def install_stop_handlers() -> Callable[[], str | None]:
+    """SIGINT and SIGTERM raise :class:`Stop` in the main thread; returns a getter for the signal's name."""
+    received: list[str] = []
+
+    def handler(signum: int, _frame: FrameType | None) -> None:
+        if not received:
+            received.append(signal.Signals(signum).name)
+            raise Stop(signal.Signals(signum).name)
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+    return lambda: received[0] if received else None
+
+
+def block_stop_signals() -> None:
+    """While writing outputs after a stop: ignore further SIGINT/SIGTERM so the files complete."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+
+
+@dataclass
+class TxCounter:
+    """Frames and worst-case bits this node put on the bus (for the bus-load figure)."""
+
+    frames: int = 0
+    bits: int = 0
+    errors: int = 0
+    last_error: str = ""
+
+    def count(self, msg: can.Message) -> None:
+        self.frames += 1
+        self.bits += worst_case_frame_bits(msg.dlc)
+
+
+def send(bus: can.BusABC, msg: can.Message, tx: TxCounter, log: Any | None) -> bool:
+    """Send one frame (non-blocking) and log it; a full transmit queue is counted, never raised."""
+    msg.timestamp = time.time()
+    try:
+        bus.send(msg, timeout=0.0005)
+    except (can.CanError, OSError) as exc:
+        tx.errors += 1
+        tx.last_error = " ".join(str(exc).split())
+        return False
+    tx.count(msg)
+    if log is not None:
+        log.write(msg)
+    return True
+
+
+@dataclass
+class DaemonOutputs:
+    """Where a daemon writes what it measured (all optional)."""
+
+    rrd: Path | None = None
+    rerun_connect: str | None = None
+    recording_id: str | None = None
+    can_log: Path | None = None
+    signals: Path | None = None
+    stats: Path | None = None
+
+
+@dataclass
+class RtChoice:
+    """The real-time set-up requested on the command line."""
+
+    enabled: bool = True
+    cpu: int | None = None
+    keep_awake: str = "idle-spinner"
+    dma_latency: bool = False
+
+    def options(self) -> RtOptions | None:
+        if not self.enabled:
+            return None
+        import os
+
+        cpu = self.cpu
+        if cpu is None:
+            cpus = sorted(os.sched_getaffinity(0))
+            cpu = cpus[-1] if cpus else None
+        return RtOptions(cpu=cpu, keep_awake=self.keep_awake,  # type: ignore[arg-type]
+                         dma_latency=self.dma_latency)
+
+
+def add_common_daemon_args(p: Any) -> None:
+    p.add_argument("--bus", required=True, metavar="SPEC",
+                   help="CAN bus: vcan0 (socketcan), socketcan:can0, udp_multicast:239.74.163.2 (inside a "
+                        "private netns), virtual:NAME, pcan:PCAN_USBBUS1, ... ('' = python-can's own config)")
+    p.add_argument("--dbc", metavar="FILE", default=None, help="DBC file (default: dbc/hil_ev.dbc)")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--realtime", dest="lockstep", action="store_false", default=False,
+                      help="run on the wall clock, 1 kHz absolute deadlines (default)")
+    mode.add_argument("--lockstep", dest="lockstep", action="store_true",
+                      help="deterministic: the plant advances cycle k only once command k has arrived")
+    p.add_argument("--no-rt", dest="rt", action="store_false", default=True,
+                   help="skip the real-time set-up (SCHED_FIFO, affinity, mlockall, keep-awake)")
+    p.add_argument("--cpu", type=int, default=None, metavar="N",
+                   help="CPU to pin the loop to (default: the highest allowed CPU; both daemons share it)")
+    p.add_argument("--keep-awake", choices=("idle-spinner", "none"), default="idle-spinner",
+                   help="keep the vCPU out of idle between cycles with a SCHED_IDLE spinner (default) or not")
+    p.add_argument("--dma-latency", action="store_true",
+                   help="hold /dev/cpu_dma_latency at 0 while running")
+    p.add_argument("--rrd", metavar="FILE", type=Path, default=None, help="record to this Rerun .rrd file")
+    p.add_argument("--rerun-connect", metavar="ADDR", default=None,
+                   help="also stream live to a Rerun viewer at ADDR (host:port, or 'serve[:PORT]' to serve "
+                        "on 127.0.0.1)")
+    p.add_argument("--recording-id", metavar="ID", default=None,
+                   help="Rerun recording id shared by both daemons of a run (default: a new one)")
+    p.add_argument("--can-log", metavar="FILE", type=Path, default=None,
+                   help="log the bus traffic this daemon sees (.log candump, .asc, .blf, .csv, .mf4)")
+    p.add_argument("--signals", metavar="FILE", type=Path, default=None,
+                   help="write this daemon's per-cycle record (.npz) on exit")
+    p.add_argument("--stats", metavar="FILE", type=Path, default=None,
+                   help="write timing and health statistics (.json) on exit")
+    p.add_argument("--quiet", "-q", action="store_true", help="only errors on stderr")
+
+
+def outputs_from_args(args: Any) -> DaemonOutputs:
+    return DaemonOutputs(rrd=args.rrd, rerun_connect=args.rerun_connect, recording_id=args.recording_id,
+                         can_log=args.can_log, signals=args.signals, stats=args.stats)
+
+
+def rt_from_args(args: Any) -> RtChoice:
+    return RtChoice(enabled=args.rt, cpu=args.cpu, keep_awake=args.keep_awake, dma_latency=args.dma_latency)
+
+
+def write_json(path: Path, data: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2, default=float))
+    tmp.replace(path)
+
+
+@dataclass
+class Say:
+    """Progress and status lines on stderr (the daemons' stdout stays free)."""
+
+    prog: str
+    quiet: bool = False
+    lines: list[str] = field(default_factory=list)
+
+    def __call__(self, text: str) -> None:
+        self.lines.append(text)
+        if not self.quiet:
+            print(f"{self.prog}: {text}", file=sys.stderr, flush=True)

@@ -1,0 +1,271 @@
+"""`hil-ctrl`: the motor control unit's speed loop on a CAN bus (the device under test).
+
+The speed loop is synchronised to the inverter like a real MCU's: each valid INV_Feedback frame triggers one
+controller step and an immediate MCU_CurrentCmd answering it (``CurrentCmd_FbEcho`` = the feedback's
+counter). MCU_Status and MCU_Timing go out every 10 ms and MCU_Diag every 100 ms on the node's own absolute
+deadlines (missed slots skipped). With no valid feedback for ``fb_timeout_s`` the node enters FAULT and
+commands zero current (sent every 10 ms); it recovers on the next valid feedback.
+"""
+
+from __future__ import annotations
+
+import time
+import uuid
+from dataclasses import dataclass, field
+from typing import Any
+
+import can
+import numpy as np
+
+from hil.canbus.bus import open_bus
+from hil.canbus.codec import DEFAULT_DBC, Codec, RxTracker
+from hil.canbus.e2e import E2EState
+from hil.control.base import SpeedController
+from hil.control.node import ControllerState, CtrlNode
+from hil.daemon.common import (BITRATE, DaemonOutputs, RtChoice, Say, Stop, TxCounter,
+                               block_stop_signals, install_stop_handlers, send, write_json)
+from hil.stats import LatencyStats
+
+CTRL_SIGNALS = (
+    "observer/d_hat_nm", "observer/sliding",
+    "timing/ctrl/lateness_us", "timing/ctrl/compute_us", "timing/ctrl/round_trip_us",
+    "timing/ctrl/frame_age_us", "timing/ctrl/misses",
+    "e2e/ctrl/state", "e2e/ctrl/errors",
+)
+
+STATUS_PERIOD_S = 0.010
+
+
+@dataclass
+class CtrlSettings:
+    bus: str
+    lockstep: bool = False
+    fb_timeout_s: float = 0.005
+    duration_s: float | None = None
+    cycle_s: float = 0.001
+    dbc: str | None = None
+    rt: RtChoice = field(default_factory=RtChoice)
+    outputs: DaemonOutputs = field(default_factory=DaemonOutputs)
+
+
+class CtrlDaemon:
+    def __init__(self, controller: SpeedController, settings: CtrlSettings, say: Say) -> None:
+        self.s = settings
+        self.say = say
+        self.codec = Codec(settings.dbc or DEFAULT_DBC)
+        self.node = CtrlNode(controller)
+        timeouts = {"INV_Feedback": settings.fb_timeout_s}
+        self.tracker = RxTracker(self.codec, ["INV_Feedback", "VCU_SpeedRequest"], timeouts=timeouts)
+        c = self.codec
+        self.enc = {n: c.encoder(n) for n in ("MCU_CurrentCmd", "MCU_Status", "MCU_Timing", "MCU_Diag")}
+        self.tx_ids = c.tx_ids("CTRL")
+        self.tx = TxCounter()
+        self.lateness = LatencyStats()
+        self.compute = LatencyStats()
+        self.k = -1
+        self.last_fb_counter: int | None = None
+        self.fb_frames = 0
+        self.e2e_errors = 0
+        self.faults: list[float] = []
+        self.recoveries: list[float] = []
+        self.status_ticks = 0
+        self.status_misses = 0
+        self.events: list[tuple[float, str]] = []
+        self.bus: can.BusABC | None = None
+        self.log: Any = None
+        self.rec: Any = None
+        self.rt_report: Any = None
+        self.t_start = 0.0
+        self.late_last = 0.0
+        self.compute_last = 0.0
+
+    def _open(self) -> None:
+        out = self.s.outputs
+        self.bus = open_bus(self.s.bus, own_tx_ids=self.tx_ids)
+        if out.can_log is not None:
+            from hil.canlog import CanLogWriter
+
+            self.log = CanLogWriter(out.can_log)
+        if out.rrd is not None or out.rerun_connect is not None:
+            from hil.telemetry import Recorder
+
+            self.rec = Recorder(signals=CTRL_SIGNALS, recording_id=out.recording_id or str(uuid.uuid4()),
+                                rrd_path=out.rrd, connect=out.rerun_connect, blueprint=False)
+
+    def _t_sim(self) -> float:
+        return max(self.k, 0) * self.s.cycle_s
+
+    def _event(self, text: str) -> None:
+        t = self._t_sim()
+        self.events.append((t, text))
+        self.say(f"t={t:.3f} s: {text}")
+        if self.rec is not None:
+            self.rec.event(t, text)
+
+    # ------------------------------------------------------------------------------------------ frames
+    def _handle(self, msg: can.Message) -> None:
+        woke = time.time()
+        t0 = time.perf_counter()
+        if self.log is not None:
+            self.log.write(msg)
+        decoded, state = self.tracker.on_frame(msg, time.monotonic())
+        if decoded is None:
+            return
+        if decoded.name == "VCU_SpeedRequest":
+            if state is E2EState.OK:
+                self.node.on_speed_request(decoded.values)
+            return
+        if decoded.name != "INV_Feedback":
+            return
+        self.fb_frames += 1
+        if decoded.crc_ok and decoded.dlc_ok and decoded.counter is not None:
+            c = decoded.counter
+            if self.last_fb_counter is None:
+                self.k = 0
+            else:
+                self.k += (c - self.last_fb_counter) % 16
+            self.last_fb_counter = c
+        if state is not E2EState.OK:
+            self.e2e_errors += 1
+            return
+        was_fault = self.node.state == ControllerState.FAULT
+        cmd = self.node.on_feedback(decoded.values, self.k)
+        cmd["CurrentCmd_FbEcho"] = decoded.counter
+        assert self.bus is not None
+        send(self.bus, self.enc["MCU_CurrentCmd"].encode(self.codec.clamp("MCU_CurrentCmd", cmd)),
+             self.tx, self.log)
+        if was_fault:
+            self.recoveries.append(self._t_sim())
+            self._event("valid feedback again: RUN")
+        self.late_last = max(0.0, (woke - msg.timestamp) * 1e6) if msg.timestamp else 0.0
+        self.compute_last = (time.perf_counter() - t0) * 1e6
+        self.lateness.add(self.late_last)
+        self.compute.add(self.compute_last)
+        if self.rec is not None:
+            self.rec.log(self._t_sim(), (
+                self.node.last_d_hat, self.node.last_sliding, self.late_last, self.compute_last, 0.0,
+                self.late_last, float(self.status_misses), float(state), float(self.e2e_errors)))
+
+    def _send_status(self) -> None:
+        assert self.bus is not None
+        c, bus, tx, log, node = self.codec, self.bus, self.tx, self.log, self.node
+        if node.state == ControllerState.FAULT:
+            send(bus, self.enc["MCU_CurrentCmd"].encode(c.clamp("MCU_CurrentCmd", {
+                **node.on_feedback_lost(), "CurrentCmd_FbEcho": 0})), tx, log)
+        send(bus, self.enc["MCU_Status"].encode(c.clamp("MCU_Status", {
+            "CtrlSt_DistEst": node.last_d_hat, "CtrlSt_Sliding": node.last_sliding,
+            "CtrlSt_State": int(node.state)})), tx, log)
+        send(bus, self.enc["MCU_Timing"].encode(c.clamp("MCU_Timing", {
+            "CtrlTm_LatenessUs": min(65535, self.lateness.window_max_and_reset()),
+            "CtrlTm_ComputeUs": min(65535, self.compute.window_max_and_reset()),
+            "CtrlTm_FrameAgeUs": min(65535, self.late_last),
+            "CtrlTm_Misses": self.status_misses % 256})), tx, log)
+        self.status_ticks += 1
+        if self.status_ticks % 10 == 0:
+            fb = self.tracker.checkers["INV_Feedback"]
+            send(bus, self.enc["MCU_Diag"].encode(c.clamp("MCU_Diag", {
+                "CtrlDg_E2EErrors": min(65535, fb.repeated + fb.wrong_sequence + fb.error),
+                "CtrlDg_Timeouts": min(255, len(self.faults)),
+                "CtrlDg_UnknownFrames": min(65535, self.tracker.unknown_frames),
+                "CtrlDg_Uptime": min(65535, int(time.monotonic() - self.t_start))})), tx, log)
+
+    def _supervise(self) -> None:
+        if self.s.lockstep or self.node.state != ControllerState.RUN:
+            return
+        if self.tracker.status("INV_Feedback", time.monotonic()) is E2EState.TIMEOUT:
+            self.node.on_feedback_lost()
+            self.faults.append(self._t_sim())
+            self._event(f"no valid feedback for {self.s.fb_timeout_s * 1e3:g} ms: FAULT, zero command")
+            self._send_status()
+
+    def _loop(self) -> None:
+        assert self.bus is not None
+        bus = self.bus
+        next_status = time.monotonic()
+        end = None if self.s.duration_s is None else next_status + self.s.duration_s
+        while end is None or time.monotonic() < end:
+            now = time.monotonic()
+            msg = bus.recv(max(0.0, min(next_status - now, self.s.cycle_s)))
+            if msg is not None:
+                self._handle(msg)
+            now = time.monotonic()
+            if now >= next_status:
+                self._send_status()
+                next_status += STATUS_PERIOD_S
+                if next_status <= now:  # missed status slots: skip, never burst
+                    missed = int((now - next_status) // STATUS_PERIOD_S) + 1
+                    self.status_misses += missed
+                    next_status += missed * STATUS_PERIOD_S
+            self._supervise()
+
+    def run(self) -> int:
+        stopped_by = install_stop_handlers()
+        result = "completed"
+        try:
+            self._open()
+            self.say(f"bus {self.s.bus}, controller {self.node.controller.name}, "
+                     f"{'lock-step' if self.s.lockstep else 'real time'}")
+            rt_opts = self.s.rt.options()
+            if rt_opts is not None and not self.s.lockstep:
+                from hil.rt import apply_rt
+
+                self.rt_report = apply_rt(rt_opts)
+                self.say(self.rt_report.summary())
+            self.t_start = time.monotonic()
+            self._loop()
+        except Stop as sig:
+            result = f"stopped by {sig}"
+        finally:
+            block_stop_signals()
+            self._finish(result)
+        _ = stopped_by
+        return 0
+
+    def stats(self, result: str) -> dict[str, Any]:
+        wall = max(1e-9, time.monotonic() - self.t_start) if self.t_start else 0.0
+        fb = self.tracker.checkers["INV_Feedback"]
+        return {
+            "node": "ctrl", "result": result, "mode": "lockstep" if self.s.lockstep else "realtime",
+            "bus": self.s.bus, "controller": self.node.controller.name, "wall_s": wall,
+            "rt": self.rt_report.summary() if self.rt_report is not None else "rt: not applied",
+            "loop_lateness_us": self.lateness.to_dict(), "compute_us": self.compute.to_dict(),
+            "feedback_frames": self.fb_frames, "status_misses": self.status_misses,
+            "e2e": {"ok": fb.ok, "repeated": fb.repeated, "wrong_sequence": fb.wrong_sequence,
+                    "error": fb.error},
+            "unknown_frames": self.tracker.unknown_frames,
+            "faults_s": self.faults, "recoveries_s": self.recoveries,
+            "events": [{"t": t, "text": x} for t, x in self.events],
+            "tx_frames": self.tx.frames, "tx_bits": self.tx.bits, "tx_errors": self.tx.errors,
+            "bus_load_pct": 100.0 * self.tx.bits / (wall * BITRATE) if wall else None,
+        }
+
+    def _finish(self, result: str) -> None:
+        out = self.s.outputs
+        errors: list[str] = []
+        if self.rt_report is not None:
+            self.rt_report.release()
+        if out.signals is not None:
+            try:
+                out.signals.parent.mkdir(parents=True, exist_ok=True)
+                np.savez_compressed(out.signals, **self.node.trimmed_record())
+            except OSError as exc:
+                errors.append(f"signals {out.signals}: {exc.strerror}")
+        for closer, what in ((self.rec, "recording"), (self.log, "CAN log")):
+            if closer is not None:
+                try:
+                    closer.close()
+                except Exception as exc:  # noqa: BLE001
+                    errors.append(f"{what}: {exc}")
+        if self.bus is not None:
+            self.bus.shutdown()
+        stats = self.stats(result)
+        if errors:
+            stats["output_errors"] = errors
+        if out.stats is not None:
+            write_json(out.stats, stats)
+        if not self.t_start:
+            return
+        self.say(f"{result}; {self.fb_frames} feedback frames, E2E errors {self.e2e_errors}, "
+                 f"faults {len(self.faults)}")
+        for e in errors:
+            self.say(f"error writing {e}")

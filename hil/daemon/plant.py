@@ -1,0 +1,411 @@
+"""`hil-plant`: the plant node on a CAN bus (the inverter and its world, plus the rest-of-bus VCU).
+
+One absolute-deadline loop at the CAN cycle (1 ms) sends every due frame itself — INV_Feedback every cycle,
+VCU_SpeedRequest, INV_Status, INV_Timing and SIM_GroundTruth every 10 ms, INV_Diag every 100 ms — advances
+the physics with the latched command, and between deadlines receives MCU_CurrentCmd frames. Missed slots are
+skipped and counted (their physics still runs, no frames are sent for them).
+
+Safe state: with no valid command for ``cmd_timeout_s`` the inverter blocks its gates (torque to zero) and
+flags it (INV_Status state SAFE, fault bit 0); it resumes after ``resync_frames`` consecutive valid commands.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import uuid
+from dataclasses import dataclass, field
+from typing import Any
+
+import can
+import numpy as np
+
+from hil.canbus.bus import open_bus
+from hil.canbus.codec import DEFAULT_DBC, Codec, RxTracker
+from hil.canbus.e2e import E2EState
+from hil.clock import DeadlineLoop, MonotonicClock
+from hil.config import PlantConfig, Scenario
+from hil.daemon.common import (BITRATE, DaemonOutputs, RtChoice, Say, Stop, TxCounter,
+                               block_stop_signals, install_stop_handlers, send, write_json)
+from hil.errors import BusError, PeerLostError
+from hil.plant.node import InverterState, PlantNode
+from hil.stats import LatencyStats
+
+PLANT_SIGNALS = (
+    "speed/actual_rpm", "speed/reference_rpm",
+    "current/iq_a", "current/id_a", "current/iq_ref_a", "current/id_ref_a",
+    "torque/electromagnetic_nm", "torque/load_nm",
+    "observer/d_true_nm",
+    "vehicle/speed_kmh", "vehicle/grade_pct",
+    "inverter/vdc_v", "inverter/state",
+    "timing/plant/lateness_us", "timing/plant/compute_us", "timing/plant/round_trip_us",
+    "timing/plant/frame_age_us", "timing/plant/misses",
+    "e2e/plant/state", "e2e/plant/errors",
+)
+
+FAULT_CMD_TIMEOUT = 1 << 0
+FAULT_CMD_E2E = 1 << 1
+FAULT_VOLTAGE_LIMIT = 1 << 3
+FAULT_UNKNOWN_FRAMES = 1 << 5
+
+
+@dataclass
+class PlantSettings:
+    bus: str
+    lockstep: bool = False
+    cmd_timeout_s: float = 0.005
+    resync_frames: int = 3
+    wait_peer_s: float = 15.0
+    lockstep_timeout_s: float = 5.0
+    rx_margin_s: float = 0.0004
+    dbc: str | None = None
+    rt: RtChoice = field(default_factory=RtChoice)
+    outputs: DaemonOutputs = field(default_factory=DaemonOutputs)
+
+
+class PlantDaemon:
+    def __init__(self, cfg: PlantConfig, scenario: Scenario, settings: PlantSettings, say: Say) -> None:
+        self.cfg = cfg
+        self.scenario = scenario
+        self.s = settings
+        self.say = say
+        self.codec = Codec(settings.dbc or DEFAULT_DBC)
+        self.node = PlantNode(cfg, scenario)
+        self.tracker = RxTracker(self.codec, ["MCU_CurrentCmd"],
+                                 timeouts={"MCU_CurrentCmd": settings.cmd_timeout_s})
+        c = self.codec
+        self.enc = {name: c.encoder(name) for name in (
+            "INV_Feedback", "VCU_SpeedRequest", "INV_Status", "INV_Timing", "SIM_GroundTruth", "INV_Diag")}
+        self.tx_ids = c.tx_ids("PLANT", "VCU")
+        self.id_cmd = c.frame_id("MCU_CurrentCmd")
+        self.id_status = c.frame_id("MCU_Status")
+        self.tx = TxCounter()
+        self.round_trip = LatencyStats()
+        self.frame_age = LatencyStats()
+        self.fb_sent_at = [math.nan] * 16
+        self.fb_counter = 0
+        self.fresh = False  # a valid command answering the latest feedback arrived
+        self.stale_cycles = 0
+        self.resync_count = 0
+        self.safe_entries: list[float] = []
+        self.resumes: list[float] = []
+        self.cmd_e2e_errors = 0
+        self.d_hat_bus = 0.0
+        self.sliding_bus = 0.0
+        self.rx_frames = 0
+        self.events: list[tuple[float, str]] = []
+        self.bus: can.BusABC | None = None
+        self.log: Any = None
+        self.rec: Any = None
+        self.loop: DeadlineLoop | None = None
+        self.rt_report: Any = None
+        self.t_start = 0.0
+        self.window_rt_max = 0.0
+        self.rt_last = 0.0
+        self.age_last = 0.0
+        self.late_last = 0.0
+        self.compute_last = 0.0
+
+    # ------------------------------------------------------------------------------------------ set-up
+    def _open(self) -> None:
+        out = self.s.outputs
+        self.bus = open_bus(self.s.bus, own_tx_ids=self.tx_ids)
+        if out.can_log is not None:
+            from hil.canlog import CanLogWriter
+
+            self.log = CanLogWriter(out.can_log)
+        if out.rrd is not None or out.rerun_connect is not None:
+            from hil.telemetry import Recorder
+
+            self.rec = Recorder(signals=PLANT_SIGNALS, recording_id=out.recording_id or str(uuid.uuid4()),
+                                rrd_path=out.rrd, connect=out.rerun_connect, blueprint=True)
+
+    def _wait_for_controller(self) -> None:
+        """Start the scenario clock only once the controller is on the bus (its MCU_Status)."""
+        assert self.bus is not None
+        deadline = time.monotonic() + self.s.wait_peer_s
+        while time.monotonic() < deadline:
+            msg = self.bus.recv(timeout=0.05)
+            if msg is not None:
+                self._log_rx(msg)
+                if msg.arbitration_id == self.id_status:
+                    return
+        raise PeerLostError(f"no controller on --bus {self.s.bus!r} within {self.s.wait_peer_s:g} s "
+                            "(is hil-ctrl running on the same bus?)")
+
+    def _log_rx(self, msg: can.Message) -> None:
+        self.rx_frames += 1
+        if self.log is not None:
+            self.log.write(msg)
+
+    # ------------------------------------------------------------------------------------------ frames
+    def _event(self, t: float, text: str) -> None:
+        self.events.append((t, text))
+        self.say(f"t={t:.3f} s: {text}")
+        if self.rec is not None:
+            self.rec.event(t, text)
+
+    def _handle(self, msg: can.Message, t_sim: float) -> None:
+        self._log_rx(msg)
+        now = time.monotonic()
+        decoded, state = self.tracker.on_frame(msg, now)
+        if decoded is None:
+            return
+        if decoded.name == "MCU_CurrentCmd":
+            if state is not E2EState.OK:
+                self.cmd_e2e_errors += 1
+                self.resync_count = 0
+                return
+            v = decoded.values
+            echo = int(v["CurrentCmd_FbEcho"])
+            sent = self.fb_sent_at[echo]
+            if echo == self.fb_counter and not math.isnan(sent):
+                self.rt_last = (time.perf_counter() - sent) * 1e6
+                self.round_trip.add(self.rt_last)
+                self.fresh = True
+            if msg.timestamp:
+                self.age_last = max(0.0, (time.time() - msg.timestamp) * 1e6)
+                self.frame_age.add(self.age_last)
+            node = self.node
+            if node.state == InverterState.SAFE:
+                self.resync_count += 1
+                if self.resync_count >= self.s.resync_frames:
+                    node.resume()
+                    self.resumes.append(t_sim)
+                    self._event(t_sim, f"inverter RUN again after {self.resync_count} valid commands")
+                else:
+                    return
+            node.latch(float(v["CurrentCmd_IqRef"]), float(v["CurrentCmd_IdRef"]),
+                       bool(v["CurrentCmd_Enable"]))
+        elif decoded.name == "MCU_Status" and state is E2EState.OK:
+            self.d_hat_bus = float(decoded.values["CtrlSt_DistEst"])
+            self.sliding_bus = float(decoded.values["CtrlSt_Sliding"])
+
+    def _faults(self) -> int:
+        bits = 0
+        if self.node.state == InverterState.SAFE:
+            bits |= FAULT_CMD_TIMEOUT
+        if self.cmd_e2e_errors:
+            bits |= FAULT_CMD_E2E
+        if self.node.plant.voltage_limited > 0:
+            bits |= FAULT_VOLTAGE_LIMIT
+        if self.tracker.unknown_frames:
+            bits |= FAULT_UNKNOWN_FRAMES
+        return bits
+
+    def _send_cycle_frames(self, k: int) -> None:
+        assert self.bus is not None
+        node, bus, tx, log, c = self.node, self.bus, self.tx, self.log, self.codec
+        req = node.speed_request(k)
+        if req is not None:
+            send(bus, self.enc["VCU_SpeedRequest"].encode(c.clamp("VCU_SpeedRequest", req)), tx, log)
+        fb_enc = self.enc["INV_Feedback"]
+        self.fb_counter = fb_enc.next_counter
+        self.fresh = False
+        msg = fb_enc.encode(c.clamp("INV_Feedback", node.feedback()))
+        self.fb_sent_at[self.fb_counter] = time.perf_counter()
+        send(bus, msg, tx, log)
+        if k % 10 == 5:
+            p = node.plant
+            send(bus, self.enc["INV_Status"].encode(c.clamp("INV_Status", {
+                "InvSt_Vdc": p.p[7] * math.sqrt(3.0), "InvSt_State": int(node.state),
+                "InvSt_Faults": self._faults(), "InvSt_Torque": p.torque_nm})), tx, log)
+            send(bus, self.enc["SIM_GroundTruth"].encode(c.clamp("SIM_GroundTruth", {
+                "GT_LoadTorque": p.load_nm, "GT_VehicleSpeed": max(0.0, p.vehicle_speed_kmh),
+                "GT_Grade": node.schedule.grade_pct[k]})), tx, log)
+            loop = self.loop
+            late = loop.lateness.window_max_and_reset() if loop else 0.0
+            comp = loop.compute.window_max_and_reset() if loop else 0.0
+            send(bus, self.enc["INV_Timing"].encode(c.clamp("INV_Timing", {
+                "InvTm_LatenessUs": min(65535, late), "InvTm_ComputeUs": min(65535, comp),
+                "InvTm_FrameAgeUs": min(65535, self.window_rt_max),
+                "InvTm_Misses": (loop.misses if loop else 0) % 256})), tx, log)
+            self.window_rt_max = 0.0
+        if k % 100 == 50:
+            send(bus, self.enc["INV_Diag"].encode(c.clamp("INV_Diag", {
+                "InvDg_E2EErrors": min(65535, self.cmd_e2e_errors),
+                "InvDg_Timeouts": min(255, len(self.safe_entries)),
+                "InvDg_UnknownFrames": min(65535, self.tracker.unknown_frames),
+                "InvDg_Uptime": min(65535, int(time.monotonic() - self.t_start))})), tx, log)
+
+    def _supervise(self, k: int, t_sim: float) -> None:
+        """Before cycle k: count a stale command; enter the safe state on a command timeout."""
+        node = self.node
+        if k > 0 and not self.fresh and node.state == InverterState.RUN:
+            self.stale_cycles += 1
+        if node.state == InverterState.RUN and \
+                self.tracker.status("MCU_CurrentCmd", time.monotonic()) is E2EState.TIMEOUT:
+            node.enter_safe_state()
+            self.resync_count = 0
+            self.safe_entries.append(t_sim)
+            self._event(t_sim, f"no valid command for {self.s.cmd_timeout_s * 1e3:g} ms: SAFE "
+                               "(gates blocked, torque 0)")
+
+    def _record(self, k: int) -> None:
+        node = self.node
+        r = node.record
+        if self.rec is not None:
+            loop = self.loop
+            self.rec.log(r["t"][k], (
+                r["speed"][k], r["speed_ref"][k], r["iq"][k], r["id"][k], r["iq_ref"][k], r["id_ref"][k],
+                r["torque"][k], r["load_torque"][k], r["d_true"][k], r["vehicle_speed"][k], r["grade"][k],
+                node.plant.p[7] * math.sqrt(3.0), float(node.state),
+                self.late_last, self.compute_last,
+                self.rt_last, self.age_last, float(loop.misses if loop else 0),
+                float(self.tracker.status("MCU_CurrentCmd", time.monotonic())),
+                float(self.cmd_e2e_errors)))
+
+    # ------------------------------------------------------------------------------------------ loops
+    def _run_realtime(self) -> None:
+        assert self.bus is not None
+        loop = self.loop = DeadlineLoop(self.node.schedule.cycle_s, MonotonicClock())
+        bus, node = self.bus, self.node
+        margin = self.s.rx_margin_s
+        n = node.n_cycles
+        k_done = -1
+        while k_done < n - 1:
+            tick = loop.wait()
+            k = min(tick.k, n - 1)
+            t_sim = k * node.schedule.cycle_s
+            # frames that arrived in the last moments of the previous cycle
+            while (msg := bus.recv(0.0)) is not None:
+                self._handle(msg, t_sim)
+            # slots missed while we were not running: physics advances, no frames, counted
+            for j in range(k_done + 1, k):
+                node.advance(j)
+                self._record(j)
+            self._supervise(k, t_sim)
+            self._send_cycle_frames(k)
+            node.advance(k)
+            self._record(k)
+            k_done = k
+            self.late_last = tick.lateness_s * 1e6
+            self.compute_last = loop.mark_done() * 1e6
+            self.window_rt_max = max(self.window_rt_max, self.rt_last)
+            if k_done == n - 1:
+                break
+            next_deadline = loop.deadline(tick.k + 1)
+            while True:
+                remaining = next_deadline - time.monotonic() - margin
+                if remaining <= 0:
+                    break
+                msg = bus.recv(remaining)
+                if msg is not None:
+                    self._handle(msg, t_sim)
+
+    def _run_lockstep(self) -> None:
+        assert self.bus is not None
+        bus, node = self.bus, self.node
+        timeout = self.s.lockstep_timeout_s
+        for k in range(node.n_cycles):
+            t_sim = k * node.schedule.cycle_s
+            self._send_cycle_frames(k)
+            node.advance(k)
+            self._record(k)
+            deadline = time.monotonic() + timeout
+            while not self.fresh:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise PeerLostError(f"lock-step: no command for cycle {k} within {timeout:g} s "
+                                        "(controller gone?)")
+                msg = bus.recv(remaining)
+                if msg is not None:
+                    self._handle(msg, t_sim)
+
+    def run(self) -> int:
+        stopped_by = install_stop_handlers()
+        rt_opts = self.s.rt.options()
+        result = "completed"
+        try:
+            self._open()
+            self.say(f"bus {self.s.bus}, scenario {self.scenario.name} ({self.scenario.duration_s:g} s, "
+                     f"load {self.scenario.load}), {'lock-step' if self.s.lockstep else 'real time'}")
+            self._wait_for_controller()
+            if rt_opts is not None and not self.s.lockstep:
+                from hil.rt import apply_rt
+
+                self.rt_report = apply_rt(rt_opts)
+                self.say(self.rt_report.summary())
+            self.t_start = time.monotonic()
+            if self.s.lockstep:
+                self._run_lockstep()
+            else:
+                self._run_realtime()
+        except Stop as sig:
+            result = f"stopped by {sig}"
+        except PeerLostError:
+            result = "peer lost"
+            raise
+        except BusError:
+            result = "bus error"
+            raise
+        finally:
+            block_stop_signals()
+            self._finish(result, stopped_by())
+        return 0
+
+    # ------------------------------------------------------------------------------------------ outputs
+    def stats(self, result: str) -> dict[str, Any]:
+        wall = max(1e-9, time.monotonic() - self.t_start) if self.t_start else 0.0
+        loop = self.loop
+        cmd_checker = self.tracker.checkers["MCU_CurrentCmd"]
+        return {
+            "node": "plant", "result": result, "mode": "lockstep" if self.s.lockstep else "realtime",
+            "bus": self.s.bus, "scenario": self.scenario.name, "cycles": self.node.k,
+            "wall_s": wall,
+            "rt": self.rt_report.summary() if self.rt_report is not None else "rt: not applied",
+            "loop_lateness_us": loop.lateness.to_dict() if loop else None,
+            "compute_us": loop.compute.to_dict() if loop else None,
+            "round_trip_us": self.round_trip.to_dict(),
+            "frame_age_us": self.frame_age.to_dict(),
+            "deadline_misses": loop.misses if loop else 0,
+            "stale_command_cycles": self.stale_cycles,
+            "tx_frames": self.tx.frames, "tx_bits": self.tx.bits, "tx_errors": self.tx.errors,
+            "rx_frames": self.rx_frames,
+            "e2e": {"ok": cmd_checker.ok, "repeated": cmd_checker.repeated,
+                    "wrong_sequence": cmd_checker.wrong_sequence, "error": cmd_checker.error},
+            "unknown_frames": self.tracker.unknown_frames,
+            "safe_state_entries_s": self.safe_entries, "resumes_s": self.resumes,
+            "events": [{"t": t, "text": x} for t, x in self.events],
+            "bus_load_pct": 100.0 * self.tx.bits / (wall * BITRATE) if wall else None,
+            "log_error": getattr(self.log, "error", None) and str(self.log.error),
+        }
+
+    def _finish(self, result: str, signal_name: str | None) -> None:
+        out = self.s.outputs
+        errors: list[str] = []
+        if self.rt_report is not None:
+            self.rt_report.release()
+        if out.signals is not None:
+            rec = self.node.trimmed_record()
+            rec["d_hat_bus"] = np.full(len(rec["t"]), self.d_hat_bus)
+            try:
+                out.signals.parent.mkdir(parents=True, exist_ok=True)
+                np.savez_compressed(out.signals, **rec)
+            except OSError as exc:
+                errors.append(f"signals {out.signals}: {exc.strerror}")
+        for closer, what in ((self.rec, "recording"), (self.log, "CAN log")):
+            if closer is not None:
+                try:
+                    closer.close()
+                except Exception as exc:  # noqa: BLE001 - report, keep closing the rest
+                    errors.append(f"{what}: {exc}")
+        if self.bus is not None:
+            self.bus.shutdown()
+        stats = self.stats(result)
+        if errors:
+            stats["output_errors"] = errors
+        if out.stats is not None:
+            try:
+                write_json(out.stats, stats)
+            except OSError as exc:
+                errors.append(f"stats {out.stats}: {exc.strerror}")
+        lat = stats["loop_lateness_us"]
+        if not self.t_start:  # never got going (bus or peer problem): the error line says it all
+            return
+        self.say(f"{result} after {self.node.k} cycles; stale-command cycles {self.stale_cycles}; "
+                 f"round trip p50/p99 {stats['round_trip_us'].get('p50', float('nan')):.0f}/"
+                 f"{stats['round_trip_us'].get('p99', float('nan')):.0f} us"
+                 + (f"; lateness p99 {lat['p99']:.0f} us" if lat else ""))
+        for e in errors:
+            self.say(f"error writing {e}")
