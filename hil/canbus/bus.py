@@ -108,10 +108,15 @@ def parse_bus_spec(spec: str) -> BusSpec:
     return BusSpec(interface, channel or None)
 
 
+def _probe_af_can() -> None:
+    """Open and close a raw CAN socket; raises OSError/AttributeError where SocketCAN is unavailable."""
+    socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
+
+
 def socketcan_supported() -> bool:
     """True if the kernel accepts raw CAN sockets."""
     try:
-        socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
+        _probe_af_can()
     except (OSError, AttributeError):
         return False
     return True
@@ -130,7 +135,7 @@ def vcan_available(channel: str = "vcan0") -> bool:
 
 def _check_socketcan(spec: str, channel: str) -> None:
     try:
-        socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
+        _probe_af_can()
     except AttributeError:
         raise BusError(f"--bus {spec!r}: this platform has no SocketCAN (Linux only)") from None
     except OSError as exc:

@@ -43,6 +43,7 @@ REQUIRED: dict[str, tuple[str, tuple[str, ...]]] = {
 
 _IDENTITY, _LINEAR, _GENERIC = 0, 1, 2
 _NUM_ERRORS = (ValueError, OverflowError, TypeError, KeyError)
+_NUMBER = (int, float)
 
 
 class Decoded(NamedTuple):
@@ -160,6 +161,9 @@ class _MsgInfo:
             raise DbcError(f"{self.name}: unknown signal(s) {', '.join(map(str, extra))}")
         for s in self.sigs:
             v = values[s.name]
+            if not isinstance(v, (int, float, str)):
+                raise DbcError(f"{self.name}: signal {s.name} needs an int or float (or a choice name), "
+                               f"got {type(v).__module__}.{type(v).__qualname__} {v!r}")
             try:
                 if isinstance(v, str):
                     s.conv.choice_to_number(v)
@@ -241,7 +245,9 @@ class Quantiser:
     Same arithmetic as cantools 45.1: raw = round((v - offset) / scale) (Python's round, ties to even;
     identity signals raw = round(v), integer-scaled signals via cantools' own conversion), decoded =
     raw * scale + offset; same range check (|scale| * 1e-6 tolerance, choice values exempt), raising
-    DbcError where encode would. Counter/CRC keys in ``values`` are ignored, as encode ignores them.
+    DbcError where encode would. Values must be int or float (bool and numpy float64 are such; numpy
+    float32/int64 are not, for cantools neither), or a choice name for choice signals. Counter/CRC keys
+    in ``values`` are ignored, as encode overwrites them.
     """
 
     __slots__ = ("info", "_sigs", "_n")
@@ -261,6 +267,9 @@ class Quantiser:
         try:
             for name, kind, scale, offset, lo, hi, s in self._sigs:
                 v = values[name]
+                if not isinstance(v, _NUMBER):  # cantools encodes only int/float (and choice names)
+                    if kind != _GENERIC or not isinstance(v, str):
+                        raise TypeError
                 if kind == _LINEAR:
                     raw = round((v - offset) / scale)
                     if not lo <= v <= hi:
