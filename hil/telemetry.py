@@ -62,6 +62,7 @@ import subprocess
 import threading
 import time
 import urllib.parse
+import warnings
 import weakref
 from collections import defaultdict, deque
 from collections.abc import Iterable, Sequence
@@ -258,7 +259,7 @@ class _ViewerLink(threading.Thread):
         self._styles = styles
         self._queue: deque = deque(maxlen=_VIEWER_QUEUE_BATCHES)
         self._wake = threading.Event()
-        self._stop = threading.Event()
+        self._halt = threading.Event()
         self._stream: rr.RecordingStream | None = None
         self._next_try = 0.0
         self.status = "starting"
@@ -271,7 +272,7 @@ class _ViewerLink(threading.Thread):
         self._wake.set()
 
     def stop(self, timeout: float) -> None:
-        self._stop.set()
+        self._halt.set()
         self._wake.set()
         self.join(timeout)
 
@@ -315,7 +316,7 @@ class _ViewerLink(threading.Thread):
 
     def run(self) -> None:
         try:
-            while not self._stop.is_set():
+            while not self._halt.is_set():
                 self._wake.wait(1.0)
                 self._wake.clear()
                 if self._stream is None and time.monotonic() >= self._next_try:
@@ -392,8 +393,8 @@ class Recorder:
         blueprint: bool = True,
     ) -> None:
         self._closed = True  # until fully constructed (close() and log() are then no-ops)
+        self._plan = _plan(signals)
         self.signals: tuple[str, ...] = tuple(signals)
-        self._plan = _plan(self.signals)
         if not (flush_period_s > 0):
             raise ValueError(f"flush_period_s must be > 0, got {flush_period_s!r}")
         if not recording_id:
@@ -764,7 +765,9 @@ def verify_recording(path: Path) -> tuple[bool, str]:
 def _open_reader(path: Path) -> tuple[Path, RrdReader]:
     p = _require_file(path)
     try:
-        return p, RrdReader(p)
+        with warnings.catch_warnings():  # "no footer": fine here, stream() reads the complete prefix
+            warnings.filterwarnings("ignore", message=".*no footer.*")
+            return p, RrdReader(p)
     except Exception as e:  # noqa: BLE001 - the reader raises various things on garbage
         raise RecordingError(f"{p}: not a readable Rerun recording: {e}") from e
 
