@@ -185,11 +185,12 @@ class Encoder:
     ``next_counter`` (0..15) is the counter the next normal :meth:`encode` call puts in the frame.
     """
 
-    __slots__ = ("info", "next_counter", "_encode", "_id", "_dlc", "_cnt", "_crc", "_k", "_seed")
+    __slots__ = ("info", "next_counter", "_check", "_encode", "_id", "_dlc", "_cnt", "_crc", "_k", "_seed")
 
     def __init__(self, info: _MsgInfo) -> None:
         self.info = info
         self.next_counter = 0
+        self._check = Quantiser(info).q
         self._encode = info.msg.encode
         self._id = info.frame_id
         self._dlc = info.dlc
@@ -209,8 +210,10 @@ class Encoder:
         Counter and CRC are filled here and need not be in ``values`` (if present they are overwritten).
         ``counter`` forces the alive counter of this one frame (fault injection: repeat, skip) without
         changing ``next_counter``; otherwise the frame gets ``next_counter``, which then advances mod 16.
-        ``corrupt_crc`` inverts the CRC byte. Raises DbcError for missing/unknown signals and out-of-range
-        values (cantools strict encode).
+        ``corrupt_crc`` inverts the CRC byte. Raises DbcError for missing/unknown signals, non-numbers and
+        out-of-range values: the same rules as cantools' ``strict=True``, checked by the :class:`Quantiser`
+        code (tested equal to cantools), then packed by cantools with ``strict=False``, because the strict
+        check alone costs cantools 6-8 us per frame.
         """
         if counter is None:
             c = self.next_counter
@@ -218,15 +221,15 @@ class Encoder:
             c = counter
         else:
             raise DbcError(f"{self.info.name}: forced counter must be 0..15, got {counter!r}")
+        self._check(values)
         data = dict(values)
         cnt = self._cnt
         if cnt is not None:
             data[cnt] = c
             data[self._crc] = 0  # type: ignore[index]
         try:
-            raw = self._encode(data, strict=True)
-        except Exception as exc:  # cantools: EncodeError, KeyError, ValueError, OverflowError, TypeError
-            self.info.check_values(values)
+            raw = self._encode(data, strict=False)
+        except Exception as exc:  # not expected after the check; cantools raises several types
             raise DbcError(f"{self.info.name}: cannot encode {dict(values)!r}: {exc}") from None
         buf = bytearray(raw)
         if cnt is not None:

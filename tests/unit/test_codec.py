@@ -342,6 +342,19 @@ def test_quantiser_raises_exactly_when_cantools_does(codec, db):
     assert raised > 300
 
 
+def test_encoder_payload_equals_cantools_strict_encode(codec, db):
+    rng = np.random.default_rng(11)
+    for name in codec.message_names:
+        msg, enc = db.get_message_by_name(name), codec.encoder(name)
+        sigs = payload_signals(db, name)
+        for k in range(300):
+            v = random_values(rng, sigs, edges=True)
+            m = enc.encode(v)
+            prefix = REQUIRED[name][0]
+            want = msg.encode({**v, f"{prefix}_Counter": k % 16, f"{prefix}_CRC": m.data[0]}, strict=True)
+            assert bytes(m.data) == want, (name, v)
+
+
 def test_quantiser_tolerance_edge_matches_cantools(codec, db):
     s = db.get_message_by_name("MCU_CurrentCmd").get_signal_by_name("CurrentCmd_IqRef")
     q = codec.quantiser("MCU_CurrentCmd")
