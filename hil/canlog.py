@@ -221,6 +221,7 @@ class CanLogWriter(can.Listener):
             k = 0
             while q:
                 ts, aid, ext, rtr, err, fd, brs, esi, dlc, data, rx = q.popleft()
+                self._pending_frames += 1  # counted before writing: a frame the write fails on is lost too
                 w.on_message_received(
                     can.Message(
                         timestamp=ts,
@@ -238,7 +239,6 @@ class CanLogWriter(can.Listener):
                         check=False,
                     )
                 )
-                self._pending_frames += 1
                 k += 1
                 if yield_gil and k % self._YIELD_EVERY == 0:
                     time.sleep(0)  # let the control loop have the GIL
@@ -621,10 +621,11 @@ def _read_blf(p: Path) -> Iterator[can.Message]:
 
 
 def _read_generic(p: Path, cls: type) -> Iterator[can.Message]:
+    kind = p.suffix.lstrip(".").upper()
     try:
         reader = cls(str(p))
     except Exception as e:  # noqa: BLE001
-        raise LogError(f"{p}: byte 0: not a readable {p.suffix} file ({type(e).__name__}: {e})") from None
+        raise LogError(f"{p}: byte 0: not a readable {kind} file ({type(e).__name__}: {e})") from None
     try:
         it = iter(reader)
         while True:
@@ -634,10 +635,10 @@ def _read_generic(p: Path, cls: type) -> Iterator[can.Message]:
                 return
             except (Exception, zlib.error) as e:  # noqa: BLE001
                 pos = _tell(reader)
-                raise LogError(f"{p}: byte {pos}: malformed {p.suffix} data ({type(e).__name__}: {e})") from None
+                raise LogError(f"{p}: byte {pos}: malformed {kind} data ({type(e).__name__}: {e})") from None
             why = _check_frame(msg)
             if why:
-                raise LogError(f"{p}: byte {_tell(reader)}: malformed {p.suffix} frame: {why}")
+                raise LogError(f"{p}: byte {_tell(reader)}: malformed {kind} frame: {why}")
             yield msg
     finally:
         try:
