@@ -41,6 +41,41 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_run(args: argparse.Namespace) -> int:
+    import sys as _sys
+
+    from hil.config import gain_set, load_scenario
+    from hil.control import CONTROLLERS
+    from hil.errors import ConfigError
+    from hil.runner import RunOptions, run
+
+    if args.controller not in CONTROLLERS:
+        raise ConfigError(f"unknown controller {args.controller!r} (known: {', '.join(CONTROLLERS)})")
+    scenario = load_scenario(args.scenario)
+    gain_set(args.gains)  # validate the name before starting processes
+    opts = RunOptions(scenario=scenario, scenario_arg=args.scenario, controller=args.controller,
+                      gains=args.gains, bus=args.bus, lockstep=args.lockstep, out=Path(args.out),
+                      config=Path(args.config) if args.config else None, rt=args.rt,
+                      rrd=not args.no_rrd, rerun_connect=args.rerun_connect)
+    say = (lambda s: print(f"hil run: {s}", file=_sys.stderr, flush=True)) if not args.json else None
+    result = run(opts, progress=say)
+    if args.json:
+        print_json(result)
+    else:
+        print(f"{result['scenario']} / {result['controller']} over {result['bus']} ({result['mode']})")
+        print(format_metrics(result["metrics"]))
+        t = result["timing"]
+        print(f"  loop lateness p50/p99/max  {t['loop_lateness_us']['p50']}/{t['loop_lateness_us']['p99']}/"
+              f"{t['loop_lateness_us']['max']} us")
+        print(f"  round trip p50/p99/max     {t['round_trip_us']['p50']}/{t['round_trip_us']['p99']}/"
+              f"{t['round_trip_us']['max']} us")
+        print(f"  deadline misses {t['deadline_misses']}, frames lost {t['frames_lost']}, "
+              f"bus load {t['bus_load_pct']} %")
+        for key, path in result["outputs"].items():
+            print(f"  {key}: {path}")
+    return EXIT_OK
+
+
 def _cmd_report(args: argparse.Namespace) -> int:
     from hil.report import write_report
 
@@ -63,6 +98,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", help="write DIR/signals.npz")
     p.add_argument("--json", action="store_true", help="print one JSON object with the metrics")
     p.set_defaults(func=_cmd_sim)
+
+    p = sub.add_parser("run", help="run a scenario with hil-plant and hil-ctrl as two processes over a bus",
+                       description="Start hil-plant and hil-ctrl as two processes on one CAN bus, run the "
+                                   "scenario, stop both cleanly, and print its metrics and timing.")
+    p.add_argument("scenario", help="scenario name or YAML path")
+    add_controller_args(p)
+    add_plant_args(p)
+    p.add_argument("--bus", default="auto", metavar="auto|SPEC",
+                   help="auto (default): vcan0 if it exists, else udp_multicast in a private network "
+                        "namespace; or any --bus spec of hil-plant")
+    p.add_argument("--lockstep", action="store_true", help="deterministic lock-step instead of real time")
+    p.add_argument("--no-rt", dest="rt", action="store_false", default=True,
+                   help="skip the daemons' real-time set-up")
+    p.add_argument("--out", metavar="DIR", default="out/run",
+                   help="output directory: run.rrd, bus.log, signals.npz, result.json (default: out/run)")
+    p.add_argument("--no-rrd", action="store_true", help="do not record to Rerun")
+    p.add_argument("--rerun-connect", metavar="ADDR", default=None, help="stream live to a Rerun viewer")
+    p.add_argument("--json", action="store_true", help="print one JSON object: metrics and timing")
+    p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("report", help="every paper scenario x every controller, both gain sets -> report.md",
                        description="Run every paper scenario with every controller in both gain sets "

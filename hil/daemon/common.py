@@ -97,6 +97,7 @@ class RtChoice:
     cpu: int | None = None
     keep_awake: str = "idle-spinner"
     dma_latency: bool = False
+    mlock: bool = True
 
     def options(self) -> RtOptions | None:
         if not self.enabled:
@@ -107,7 +108,7 @@ class RtChoice:
         if cpu is None:
             cpus = sorted(os.sched_getaffinity(0))
             cpu = cpus[-1] if cpus else None
-        return RtOptions(cpu=cpu, keep_awake=self.keep_awake,  # type: ignore[arg-type]
+        return RtOptions(cpu=cpu, keep_awake=self.keep_awake, mlock=self.mlock,  # type: ignore[arg-type]
                          dma_latency=self.dma_latency)
 
 
@@ -127,6 +128,8 @@ def add_common_daemon_args(p: Any) -> None:
                    help="CPU to pin the loop to (default: the highest allowed CPU; both daemons share it)")
     p.add_argument("--keep-awake", choices=("idle-spinner", "none"), default="idle-spinner",
                    help="keep the vCPU out of idle between cycles with a SCHED_IDLE spinner (default) or not")
+    p.add_argument("--no-mlock", dest="mlock", action="store_false", default=True,
+                   help="do not lock the process's memory (mlockall)")
     p.add_argument("--dma-latency", action="store_true",
                    help="hold /dev/cpu_dma_latency at 0 while running")
     p.add_argument("--rrd", metavar="FILE", type=Path, default=None, help="record to this Rerun .rrd file")
@@ -150,7 +153,8 @@ def outputs_from_args(args: Any) -> DaemonOutputs:
 
 
 def rt_from_args(args: Any) -> RtChoice:
-    return RtChoice(enabled=args.rt, cpu=args.cpu, keep_awake=args.keep_awake, dma_latency=args.dma_latency)
+    return RtChoice(enabled=args.rt, cpu=args.cpu, keep_awake=args.keep_awake, dma_latency=args.dma_latency,
+                    mlock=args.mlock)
 
 
 def write_json(path: Path, data: dict[str, Any]) -> None:

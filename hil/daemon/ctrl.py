@@ -87,9 +87,9 @@ class CtrlDaemon:
 
             self.log = CanLogWriter(out.can_log)
         if out.rrd is not None or out.rerun_connect is not None:
-            from hil.telemetry import Recorder
+            from hil.recorder_proc import RecorderProcess
 
-            self.rec = Recorder(signals=CTRL_SIGNALS, recording_id=out.recording_id or str(uuid.uuid4()),
+            self.rec = RecorderProcess(signals=CTRL_SIGNALS, recording_id=out.recording_id or str(uuid.uuid4()),
                                 rrd_path=out.rrd, connect=out.rerun_connect, blueprint=False)
 
     def _t_sim(self) -> float:

@@ -71,6 +71,7 @@ class PlantDaemon:
         self.say = say
         self.codec = Codec(settings.dbc or DEFAULT_DBC)
         self.node = PlantNode(cfg, scenario)
+        PlantNode(cfg, scenario).advance(0)  # load the numba kernel now (~0.2 s), not in the first cycle
         self.tracker = RxTracker(self.codec, ["MCU_CurrentCmd"],
                                  timeouts={"MCU_CurrentCmd": settings.cmd_timeout_s})
         c = self.codec
@@ -115,9 +116,9 @@ class PlantDaemon:
 
             self.log = CanLogWriter(out.can_log)
         if out.rrd is not None or out.rerun_connect is not None:
-            from hil.telemetry import Recorder
+            from hil.recorder_proc import RecorderProcess
 
-            self.rec = Recorder(signals=PLANT_SIGNALS, recording_id=out.recording_id or str(uuid.uuid4()),
+            self.rec = RecorderProcess(signals=PLANT_SIGNALS, recording_id=out.recording_id or str(uuid.uuid4()),
                                 rrd_path=out.rrd, connect=out.rerun_connect, blueprint=True)
 
     def _wait_for_controller(self) -> None:

@@ -1,0 +1,228 @@
+"""`hil run`: start hil-plant and hil-ctrl as two processes on one bus, run a scenario, stop both, measure.
+
+Bus choice (``--bus auto``): vcan0 where it exists; otherwise python-can's udp_multicast inside a private
+network namespace that this process creates for itself and its children (only ``lo``, so no multicast
+leaves the machine); otherwise a one-line error that says what is missing.
+"""
+
+from __future__ import annotations
+
+import random
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hil.canbus import netns
+from hil.canbus.bus import DEFAULT_MULTICAST_GROUP, vcan_available
+from hil.config import Scenario
+from hil.errors import BusError, HilError
+from hil.metrics import compute_metrics
+from hil.signals import merge, save
+
+STOP_GRACE_S = 10.0
+
+
+def choose_bus(spec: str) -> str:
+    """Resolve ``auto`` to a concrete bus spec (entering a private netns if that is the way)."""
+    if spec != "auto":
+        return spec
+    if vcan_available("vcan0"):
+        return "socketcan:vcan0"
+    port = random.randint(40000, 49999)
+    if netns.is_private_netns():
+        return f"udp_multicast:{DEFAULT_MULTICAST_GROUP}:{port}"
+    if netns.can_create_netns():
+        netns.enter_private_netns()
+        return f"udp_multicast:{DEFAULT_MULTICAST_GROUP}:{port}"
+    raise BusError("no CAN bus available: vcan0 does not exist (create it with `sudo tools/vcan-up.sh` on a "
+                   "kernel with CAN), and a private network namespace for udp_multicast cannot be created "
+                   "here (needs root or user namespaces); or pass --bus SPEC for real hardware")
+
+
+@dataclass
+class RunOptions:
+    scenario: Scenario
+    controller: str
+    gains: str | None = None
+    bus: str = "auto"
+    lockstep: bool = False
+    out: Path = Path("out/run")
+    config: Path | None = None
+    rt: bool = True
+    rrd: bool = True
+    can_log_name: str = "bus.log"
+    rerun_connect: str | None = None
+    extra_plant_args: tuple[str, ...] = ()
+    extra_ctrl_args: tuple[str, ...] = ()
+    ctrl_restart_after_s: float | None = None  # fault drill: kill hil-ctrl at this scenario time...
+    ctrl_down_s: float = 0.1  # ...and start it again this much later
+    quiet: bool = False
+    scenario_arg: str | None = None  # what the user named (a path stays a path)
+
+
+def _daemon_cmd(module: str) -> list[str]:
+    return [sys.executable, "-m", module]
+
+
+def _start(cmd: list[str], err_path: Path) -> subprocess.Popen[bytes]:
+    err = open(err_path, "wb")  # noqa: SIM115 - closed after the process ends
+    proc = subprocess.Popen(cmd, stdout=err, stderr=subprocess.STDOUT)
+    proc._hil_err = err  # type: ignore[attr-defined]
+    return proc
+
+
+def _stop(proc: subprocess.Popen[bytes], grace: float = STOP_GRACE_S) -> int:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(grace)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+    proc._hil_err.close()  # type: ignore[attr-defined]
+    return proc.returncode
+
+
+def _tail(path: Path, n: int = 6) -> str:
+    try:
+        lines = path.read_text(errors="replace").splitlines()
+    except OSError:
+        return ""
+    return "\n".join(lines[-n:])
+
+
+def _load_npz(path: Path) -> dict[str, np.ndarray]:
+    with np.load(path) as data:
+        return {k: data[k] for k in data.files}
+
+
+def run(opts: RunOptions, progress: Any = None) -> dict[str, Any]:
+    """Run one scenario over the bus; returns the result dict (``hil run --json`` prints it)."""
+    say = progress or (lambda _s: None)
+    bus = choose_bus(opts.bus)
+    out = opts.out
+    out.mkdir(parents=True, exist_ok=True)
+    rec_id = str(uuid.uuid4())
+    common = ["--bus", bus, "--quiet"]
+    if opts.lockstep:
+        common.append("--lockstep")
+    if not opts.rt:
+        common.append("--no-rt")
+    if opts.config is not None:
+        common += ["--config", str(opts.config)]
+    if opts.rerun_connect:
+        common += ["--rerun-connect", opts.rerun_connect]
+    ctrl_cmd = _daemon_cmd("hil.cli.ctrl") + common + [
+        "--controller", opts.controller, "--signals", str(out / "ctrl.npz"), "--stats", str(out / "ctrl.json")]
+    if opts.gains:
+        ctrl_cmd += ["--gains", opts.gains]
+    plant_cmd = _daemon_cmd("hil.cli.plant") + common + [
+        "--scenario", opts.scenario_arg or opts.scenario.name,
+        "--signals", str(out / "plant.npz"), "--stats", str(out / "plant.json"),
+        "--can-log", str(out / opts.can_log_name)]
+    if opts.rrd:
+        ctrl_cmd += ["--rrd", str(out / "ctrl.rrd"), "--recording-id", rec_id]
+        plant_cmd += ["--rrd", str(out / "plant.rrd"), "--recording-id", rec_id]
+    ctrl_cmd += list(opts.extra_ctrl_args)
+    plant_cmd += list(opts.extra_plant_args)
+    for stale in ("plant.npz", "ctrl.npz", "plant.json", "ctrl.json"):
+        (out / stale).unlink(missing_ok=True)
+
+    say(f"{opts.scenario.name} / {opts.controller}: bus {bus}, {'lock-step' if opts.lockstep else 'real time'}")
+    t0 = time.monotonic()
+    ctrl = _start(ctrl_cmd, out / "ctrl.stderr.txt")
+    plant = _start(plant_cmd, out / "plant.stderr.txt")
+    restarts = 0
+    limit = 60.0 + 20.0 * opts.scenario.duration_s
+    try:
+        while plant.poll() is None:
+            if time.monotonic() - t0 > limit:
+                raise HilError(f"run did not finish within {limit:.0f} s; stopped both daemons")
+            if ctrl.poll() is not None and opts.ctrl_restart_after_s is None:
+                raise HilError(f"hil-ctrl exited early (code {ctrl.returncode}): "
+                               f"{_tail(out / 'ctrl.stderr.txt', 3)}")
+            if opts.ctrl_restart_after_s is not None and restarts == 0:
+                elapsed = time.monotonic() - t0
+                if elapsed > opts.ctrl_restart_after_s + 1.0:  # + plant start-up
+                    ctrl.kill()
+                    ctrl.wait(5)
+                    ctrl._hil_err.close()  # type: ignore[attr-defined]
+                    time.sleep(opts.ctrl_down_s)
+                    ctrl_cmd2 = [a if a != str(out / "ctrl.rrd") else str(out / "ctrl2.rrd") for a in ctrl_cmd]
+                    ctrl_cmd2 = [a if a != str(out / "ctrl.npz") else str(out / "ctrl2.npz") for a in ctrl_cmd2]
+                    ctrl = _start(ctrl_cmd2, out / "ctrl2.stderr.txt")
+                    restarts = 1
+            time.sleep(0.05)
+    finally:
+        plant_rc = _stop(plant)
+        ctrl_rc = _stop(ctrl)
+    wall = time.monotonic() - t0
+    if plant_rc != 0:
+        raise HilError(f"hil-plant failed (code {plant_rc}): {_tail(out / 'plant.stderr.txt', 3)}")
+    plant_rec = _load_npz(out / "plant.npz")
+    ctrl_path = out / "ctrl.npz"
+    ctrl_rec = _load_npz(ctrl_path) if ctrl_path.exists() else {"k": np.zeros(0)}
+    signals = merge(plant_rec, ctrl_rec)
+    save(out / "signals.npz", signals, scenario=opts.scenario.name, controller=opts.controller,
+         gains=opts.gains or "default", bus=bus)
+    import json
+
+    pstats = json.loads((out / "plant.json").read_text())
+    cstats = json.loads((out / "ctrl.json").read_text()) if (out / "ctrl.json").exists() else {}
+    result: dict[str, Any] = {
+        "scenario": opts.scenario.name, "controller": opts.controller, "gains": opts.gains or "default",
+        "bus": bus, "mode": "lockstep" if opts.lockstep else "realtime",
+        "metrics": compute_metrics(signals, opts.scenario, has_observer=opts.controller == "smc-smdo"),
+        "timing": timing_summary(pstats, cstats),
+        "rt": {"plant": pstats.get("rt"), "ctrl": cstats.get("rt")},
+        "events": pstats.get("events", []) + cstats.get("events", []),
+        "wall_s": round(wall, 3),
+        "outputs": {"signals": str(out / "signals.npz"), "can_log": str(out / opts.can_log_name)},
+    }
+    if opts.rrd:
+        result["outputs"]["rrd"] = str(_merge_rrd(out))
+    (out / "result.json").write_text(json.dumps(result, indent=2))
+    return result
+
+
+def _merge_rrd(out: Path) -> Path:
+    from hil.telemetry import merge_recordings
+
+    parts = [p for p in (out / "plant.rrd", out / "ctrl.rrd", out / "ctrl2.rrd") if p.exists()]
+    target = out / "run.rrd"
+    merge_recordings(parts, target)
+    for p in parts:
+        p.unlink(missing_ok=True)
+    return target
+
+
+def _pick(d: dict[str, Any] | None) -> dict[str, float | None]:
+    d = d or {}
+    return {k: (None if d.get(k) is None or d.get(k) != d.get(k) else round(float(d[k]), 1))
+            for k in ("p50", "p99", "p99_9", "max")}
+
+
+def timing_summary(plant: dict[str, Any], ctrl: dict[str, Any]) -> dict[str, Any]:
+    # bus load over the run's simulated time: what this traffic puts on a 500 kbit/s bus at 1 kHz
+    # (in lock-step the pair runs faster than real time; per wall second the figure would mean nothing)
+    sim_s = (plant.get("cycles") or 0) * 1e-3
+    bits = plant.get("tx_bits", 0) + ctrl.get("tx_bits", 0)
+    e2e = plant.get("e2e", {})
+    return {
+        "loop_lateness_us": _pick(plant.get("loop_lateness_us")),
+        "round_trip_us": _pick(plant.get("round_trip_us")),
+        "ctrl_lateness_us": _pick(ctrl.get("loop_lateness_us")),
+        "deadline_misses": int(plant.get("deadline_misses", 0)) + int(ctrl.get("status_misses", 0)),
+        "cycles": plant.get("cycles"),
+        "stale_command_cycles": plant.get("stale_command_cycles"),
+        "frames_lost": int(plant.get("stale_command_cycles", 0)) + int(e2e.get("wrong_sequence", 0)),
+        "bus_load_pct": round(100.0 * bits / (sim_s * 500_000), 2) if sim_s else None,
+    }
+
