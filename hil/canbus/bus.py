@@ -140,10 +140,12 @@ def _check_socketcan(spec: str, channel: str) -> None:
         raise BusError(f"--bus {spec!r}: this platform has no SocketCAN (Linux only)") from None
     except OSError as exc:
         if exc.errno in (errno.EAFNOSUPPORT, errno.EPROTONOSUPPORT):
+            missing = f"{channel} does not exist" if channel.startswith("vcan") else f"no {channel}"
             raise BusError(
-                f"--bus {spec!r}: this kernel has no SocketCAN support (socket(AF_CAN): {exc.strerror}); "
-                f"use --bus udp_multicast:{DEFAULT_MULTICAST_GROUP} inside a private network namespace "
-                f"(see tools/run-tests.sh) or `hil run --bus auto`") from None
+                f"--bus {spec!r}: {missing}: this kernel has no SocketCAN support (socket(AF_CAN): "
+                f"{exc.strerror}); on a kernel with CAN create it with `sudo tools/vcan-up.sh` "
+                f"(modprobe vcan; ip link add dev vcan0 type vcan; ip link set up vcan0), or here use "
+                f"`hil run --bus auto` (udp_multicast in a private network namespace)") from None
         raise BusError(f"--bus {spec!r}: cannot open a CAN socket: {exc}") from None
     try:
         socket.if_nametoindex(channel)

@@ -114,7 +114,8 @@ def test_socketcan_without_kernel_support(monkeypatch):
     with pytest.raises(BusError) as e:
         open_bus("vcan0")
     msg = str(e.value)
-    assert "no SocketCAN" in msg and "udp_multicast:239.74.163.2" in msg and "--bus auto" in msg
+    assert "vcan0 does not exist" in msg and "no SocketCAN" in msg and "tools/vcan-up.sh" in msg
+    assert "--bus auto" in msg
     assert "\n" not in msg
     assert not vcan_available()
 
