@@ -76,6 +76,22 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_run_all(args: argparse.Namespace) -> int:
+    from hil.control import CONTROLLERS
+    from hil.errors import ConfigError
+    from hil.runall import run_all
+
+    controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
+    bad = [c for c in controllers if c not in CONTROLLERS]
+    if bad or not controllers:
+        raise ConfigError(f"--controllers: unknown {bad} (known: {', '.join(CONTROLLERS)})")
+    report = run_all(Path(args.out), controllers=controllers, bus=args.bus, lockstep=args.lockstep,
+                     rt=args.rt, offline_report=not args.no_offline,
+                     progress=lambda s: print(f"hil run-all: {s}", file=sys.stderr, flush=True))
+    print(f"report: {report}")
+    return EXIT_OK
+
+
 def _cmd_report(args: argparse.Namespace) -> int:
     from hil.report import write_report
 
@@ -117,6 +133,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rerun-connect", metavar="ADDR", default=None, help="stream live to a Rerun viewer")
     p.add_argument("--json", action="store_true", help="print one JSON object: metrics and timing")
     p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("run-all", help="the main job: every paper scenario x controller over the bus + report",
+                       description="Run every paper scenario with every controller as a full HIL run over "
+                                   "the best available bus, next to hil sim, and write OUT/report.md plus the "
+                                   "offline comparison report (OUT/offline/report.md).")
+    p.add_argument("--out", metavar="DIR", default="out/run", help="output directory (default: out/run)")
+    p.add_argument("--controllers", default=",".join(("pi", "smc-sign", "smc-sat", "smc-smdo")),
+                   metavar="LIST", help="comma-separated controllers (default: all four)")
+    p.add_argument("--bus", default="auto", metavar="auto|SPEC", help="as for hil run (default: auto)")
+    p.add_argument("--lockstep", action="store_true", help="lock-step instead of real time")
+    p.add_argument("--no-rt", dest="rt", action="store_false", default=True, help="skip the real-time set-up")
+    p.add_argument("--no-offline", action="store_true", help="skip the offline comparison report")
+    p.set_defaults(func=_cmd_run_all)
 
     p = sub.add_parser("report", help="every paper scenario x every controller, both gain sets -> report.md",
                        description="Run every paper scenario with every controller in both gain sets "
