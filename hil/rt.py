@@ -5,7 +5,10 @@ such CPU, ...) is recorded in the :class:`RtReport` and never raises:
 
 1. ``cpu``: pin this process to one CPU (``sched_setaffinity``);
 2. ``fifo_priority``: ``SCHED_FIFO`` at that priority (``sched_setscheduler``);
-3. ``mlock``: ``mlockall(MCL_CURRENT | MCL_FUTURE)``, no page faults in the loop;
+3. ``mlock``: ``mlockall(MCL_CURRENT)``, then ``mlockall(MCL_FUTURE | MCL_ONFAULT)``: what is mapped now is
+   locked in, later mappings are locked as they are touched. (Plain ``MCL_FUTURE`` prefaults every later
+   mapping in full: measured here, four threads plus ``import numpy`` grew RSS to 137 MB instead of 33 MB.)
+   Where ``MCL_ONFAULT`` is unknown (Linux < 4.4) it falls back to ``MCL_CURRENT | MCL_FUTURE``;
 4. ``timer_slack_ns``: ``prctl(PR_SET_TIMERSLACK)`` (the default 50 µs slack adds ~50 µs to every sleep);
 5. ``dma_latency``: hold ``/dev/cpu_dma_latency`` open at 0 (no deep C-states while the file is open);
 6. ``gc_mode``: ``gc.freeze()`` (start-up objects leave the collector's view) or ``gc.disable()``;
@@ -43,6 +46,7 @@ PR_SET_PDEATHSIG = 1
 PR_SET_TIMERSLACK = 29
 MCL_CURRENT = 1
 MCL_FUTURE = 2
+MCL_ONFAULT = 4
 DMA_LATENCY_PATH = "/dev/cpu_dma_latency"
 
 # The spinner: die with the parent (prctl, then a getppid poll as a fallback), confirm the parent did not exit
@@ -170,6 +174,17 @@ def _libc_call(name: str, *args: int) -> None:
         raise OSError(e, os.strerror(e))
 
 
+def _mlockall() -> None:
+    """Lock what is mapped now; lock later mappings on first touch (see the module docstring)."""
+    _libc_call("mlockall", MCL_CURRENT)
+    try:
+        _libc_call("mlockall", MCL_FUTURE | MCL_ONFAULT)
+    except OSError as err:
+        if err.errno != errno.EINVAL:
+            raise
+        _libc_call("mlockall", MCL_CURRENT | MCL_FUTURE)
+
+
 def _stop_process(pid: int) -> None:
     """SIGKILL ``pid`` and reap it; a process already gone is fine."""
     try:
@@ -230,7 +245,7 @@ def apply_rt(opts: RtOptions = RtOptions()) -> RtReport:
     items.append(cpu_item)
 
     if opts.mlock:
-        items.append(_step("mlock", "mlockall", lambda: _libc_call("mlockall", MCL_CURRENT | MCL_FUTURE)))
+        items.append(_step("mlock", "mlockall", _mlockall))
     else:
         items.append(RtItem("mlock", "off", "mlockall off"))
 

@@ -11,7 +11,8 @@ fixed piece of Python arithmetic per cycle (``--work``, ~20 µs hot) standing in
 Columns: wake lateness p50/p99/p99.9/max in µs; ``>100us``: ticks woken more than 100 µs late; ``misses``:
 slots skipped (deadline passed before ``wait()`` was called); ``gap``: longest time between two wakes minus
 one period (a stall anywhere, asleep or not); compute p50/p99 of the per-cycle work; ``cpu%``: the loop's own
-CPU use (user + sys over wall time), ``spin%``: the keep-awake spinner's.
+CPU use (user + sys over wall time), ``spin%``: the keep-awake spinner's; ``steal%``: host steal time of the
+loop's CPU (of all CPUs when unpinned) from ``/proc/stat``.
 
 Variants (``RtOptions`` + spin margin):
 
@@ -20,6 +21,7 @@ Variants (``RtOptions`` + spin margin):
 - ``fifo``: SCHED_FIFO 50, cpu1, mlockall, gc frozen, slack 1 ns, sleep + 200 µs spin;
 - ``fifo-spinner``: ``fifo`` + the SCHED_IDLE spinner on cpu1;
 - ``fifo-dma``: ``fifo`` + ``/dev/cpu_dma_latency`` held at 0;
+- ``fifo-spinner-dma``: both;
 - ``fifo-spinner-nospin``: ``fifo-spinner`` with margin 0 (plain sleep; the spinner alone).
 
 Measured on the 2-vCPU dev VM (Linux 6.18, Python 3.11), 10 s per variant, 1 kHz; see the report in the commit
@@ -36,10 +38,13 @@ import argparse
 import json
 import os
 import resource
+import statistics
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 if __package__ in (None, ""):  # run as a script: make the repository importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -57,6 +62,7 @@ VARIANTS: dict[str, tuple[RtOptions, float]] = {
     "fifo": (_FIFO, 200e-6),
     "fifo-spinner": (RtOptions(keep_awake="idle-spinner"), 200e-6),
     "fifo-dma": (RtOptions(keep_awake="none", dma_latency=True), 200e-6),
+    "fifo-spinner-dma": (RtOptions(keep_awake="idle-spinner", dma_latency=True), 200e-6),
     "fifo-spinner-nospin": (RtOptions(keep_awake="idle-spinner"), 0.0),
 }
 DEFAULT_VARIANTS = "sleep,fifo,fifo-spinner,fifo-dma"
@@ -70,6 +76,17 @@ def _proc_cpu_s(pid: int) -> float:
     except OSError:
         return 0.0
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _steal_s(cpu: int | None) -> float:
+    """Host steal time of ``cpu`` (all CPUs if None) from /proc/stat, in seconds."""
+    key = "cpu" if cpu is None else f"cpu{cpu}"
+    with open("/proc/stat") as f:
+        for line in f:
+            parts = line.split()
+            if parts and parts[0] == key:
+                return int(parts[8]) / os.sysconf("SC_CLK_TCK")
+    return 0.0
 
 
 def _work(n: int) -> float:
@@ -89,6 +106,7 @@ def run_child(variant: str, seconds: float, rate_hz: float, work: int) -> dict[s
         spin_pid = report.spinner_pid
         time.sleep(0.2)  # let the spinner start
         spin0 = _proc_cpu_s(spin_pid) if spin_pid else 0.0
+        steal0 = _steal_s(opts.cpu)
         ru0 = resource.getrusage(resource.RUSAGE_SELF)
         w0 = time.monotonic()
         last = None
@@ -103,6 +121,7 @@ def run_child(variant: str, seconds: float, rate_hz: float, work: int) -> dict[s
         wall = time.monotonic() - w0
         ru1 = resource.getrusage(resource.RUSAGE_SELF)
         spin1 = _proc_cpu_s(spin_pid) if spin_pid else 0.0
+        steal1 = _steal_s(opts.cpu)
     finally:
         report.release()
     lat = loop.lateness
@@ -117,6 +136,7 @@ def run_child(variant: str, seconds: float, rate_hz: float, work: int) -> dict[s
         "compute": loop.compute.percentiles((50.0, 99.0)),
         "cpu_pct": 100.0 * ((ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)) / wall,
         "spin_pct": 100.0 * (spin1 - spin0) / wall if spin_pid else 0.0,
+        "steal_pct": 100.0 * (steal1 - steal0) / wall / (1 if opts.cpu is not None else os.cpu_count() or 1),
     }
 
 
@@ -132,15 +152,46 @@ def _row(name: str, r: dict[str, object]) -> str:
     assert isinstance(lat, dict) and isinstance(comp, (list, tuple))
     return (
         f"{name:<22} {lat['p50']:>7.1f} {lat['p99']:>8.1f} {lat['p99_9']:>8.1f} {lat['max']:>8.0f} "
-        f"{r['late100']:>6} {r['misses']:>6} {r['gap_us']:>7.0f} {comp[0]:>6.1f} {comp[1]:>6.1f} "
-        f"{r['cpu_pct']:>5.1f} {r['spin_pct']:>5.1f}"
+        f"{r['late100']:>6.0f} {r['misses']:>6.0f} {r['gap_us']:>7.0f} {comp[0]:>6.1f} {comp[1]:>6.1f} "
+        f"{r['cpu_pct']:>5.1f} {r['spin_pct']:>5.1f} {r['steal_pct']:>6.1f}"
     )
 
 
 HEADER = (
     f"{'variant':<22} {'p50':>7} {'p99':>8} {'p99.9':>8} {'max':>8} {'>100us':>6} {'misses':>6} {'gap':>7} "
-    f"{'cmp50':>6} {'cmp99':>6} {'cpu%':>5} {'spin%':>5}"
+    f"{'cmp50':>6} {'cmp99':>6} {'cpu%':>5} {'spin%':>5} {'steal%':>6}"
 )
+
+
+def _run_variant(v: str, args: argparse.Namespace) -> list[tuple[str, dict[str, object]]]:
+    """Run variant ``v`` once (twice at once with ``--pair``); ``[(row name, figures)]``."""
+    out_rows = []
+    procs = [_spawn(v, args) for _ in range(2 if args.pair else 1)]
+    for tag, p in zip("ab", procs):
+        try:
+            out, _ = p.communicate(timeout=args.seconds + 60)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+            print(f"{v}: child {p.pid} timed out", file=sys.stderr)
+            continue
+        if p.returncode != 0 or not out.strip():
+            print(f"{v}: child exited {p.returncode}", file=sys.stderr)
+            continue
+        out_rows.append((f"{v}/{tag}" if args.pair else v, json.loads(out.strip().splitlines()[-1])))
+    return out_rows
+
+
+def _median(rs: list[dict[str, object]]) -> dict[str, object]:
+    """Field-by-field median of several runs' figures (same shape as one run)."""
+    def med(get: Callable[[dict[str, Any]], float]) -> float:
+        return float(statistics.median(get(r) for r in rs))
+
+    keys = ("late100", "misses", "gap_us", "cpu_pct", "spin_pct", "steal_pct")
+    out: dict[str, object] = {k: med(lambda r, k=k: r[k]) for k in keys}
+    out["lateness"] = {q: med(lambda r, q=q: r["lateness"][q]) for q in ("p50", "p99", "p99_9", "max")}
+    out["compute"] = [med(lambda r, i=i: r["compute"][i]) for i in (0, 1)]
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -149,6 +200,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--variants", default=DEFAULT_VARIANTS, help=f"comma list of {', '.join(VARIANTS)}")
     ap.add_argument("--rate-hz", type=float, default=1000.0)
     ap.add_argument("--work", type=int, default=500, help="iterations of arithmetic per cycle (~20 us)")
+    ap.add_argument("--repeat", type=int, default=1, help="runs per variant, interleaved; then medians")
     ap.add_argument("--pair", action="store_true", help="two loop processes per variant, as the two daemons")
     ap.add_argument("--json", action="store_true", help="print one JSON object per run instead of the table")
     ap.add_argument("--child", help=argparse.SUPPRESS)
@@ -168,22 +220,16 @@ def main(argv: list[str] | None = None) -> int:
           "lateness/gap/compute in us")
     if not args.json:
         print(HEADER)
-    for v in names:
-        procs = [_spawn(v, args) for _ in range(2 if args.pair else 1)]
-        for tag, p in zip("ab", procs):
-            try:
-                out, _ = p.communicate(timeout=args.seconds + 60)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
-                print(f"{v}: child {p.pid} timed out", file=sys.stderr)
-                continue
-            if p.returncode != 0 or not out.strip():
-                print(f"{v}: child exited {p.returncode}", file=sys.stderr)
-                continue
-            r = json.loads(out.strip().splitlines()[-1])
-            name = f"{v}/{tag}" if args.pair else v
-            print(json.dumps(r) if args.json else _row(name, r), flush=True)
+    results: dict[str, list[dict[str, object]]] = {}
+    for _ in range(args.repeat):  # interleaved, so a noisy minute of the host hits every variant alike
+        for v in names:
+            for name, r in _run_variant(v, args):
+                results.setdefault(name, []).append(r)
+                print(json.dumps(r) if args.json else _row(name, r), flush=True)
+    if args.repeat > 1 and not args.json:
+        print(f"# median of {args.repeat} runs per variant")
+        for name, rs in results.items():
+            print(_row(name, _median(rs)))
     return 0
 
 

@@ -212,7 +212,8 @@ def test_apply_rt_all_granted(no_side_effects: list[tuple[object, ...]]) -> None
         assert rep.item("sched").got and rep.refused == ()
     assert ("affinity", 0, {1}) in no_side_effects
     assert ("sched", 0, os.SCHED_FIFO) in no_side_effects
-    assert ("mlockall", rt.MCL_CURRENT | rt.MCL_FUTURE) in no_side_effects
+    assert ("mlockall", rt.MCL_CURRENT) in no_side_effects
+    assert ("mlockall", rt.MCL_FUTURE | rt.MCL_ONFAULT) in no_side_effects
     assert ("prctl", rt.PR_SET_TIMERSLACK, 1, 0, 0, 0) in no_side_effects
     assert [c[0] for c in no_side_effects][:2] == ["affinity", "sched"]  # pinned before going FIFO
 
@@ -309,3 +310,16 @@ def test_release_stops_the_spinner(no_side_effects: list[tuple[object, ...]]) ->
         assert pid is not None
         assert rep.item("keep_awake").text == f"keep-awake idle-spinner pid {pid} (unpinned)"
     assert not _alive(pid)
+
+
+def test_mlockall_falls_back_without_onfault(monkeypatch: pytest.MonkeyPatch) -> None:
+    calls: list[int] = []
+
+    def libc(name: str, *args: int) -> None:
+        calls.append(args[0])
+        if args[0] & rt.MCL_ONFAULT:
+            raise OSError(errno.EINVAL, "Invalid argument")
+
+    monkeypatch.setattr(rt, "_libc_call", libc)
+    rt._mlockall()
+    assert calls == [rt.MCL_CURRENT, rt.MCL_FUTURE | rt.MCL_ONFAULT, rt.MCL_CURRENT | rt.MCL_FUTURE]
