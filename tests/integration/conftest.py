@@ -1,0 +1,179 @@
+"""Fixtures for the cross-process bus tests: runs of the daemon pair, the in-process reference, the DBC.
+
+Runs are expensive (2-5 s each), so the ones several tests read are made once per session and cached:
+``lockstep_run(controller)`` and ``realtime_run(attempt)`` (``hil run`` through :func:`hil.runner.run`, each on
+a bus of its own). ``daemons`` starts ``hil-plant``/``hil-ctrl`` processes directly and kills whatever is
+still running when the test ends, so no process outlives its test (not even after a timeout).
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+DBC_PATH = REPO / "dbc" / "hil_ev.dbc"
+SCENARIO = "paper-load-step"
+CONTROLLERS = ("pi", "smc-sign", "smc-sat", "smc-smdo")
+
+
+@dataclass
+class BusRun:
+    """One `hil run` of the pair: its output directory and the result dict ``run()`` returned."""
+
+    out: Path
+    result: dict[str, Any]
+
+    @property
+    def can_log(self) -> Path:
+        return Path(self.result["outputs"]["can_log"])
+
+    @property
+    def signals(self) -> dict[str, np.ndarray]:
+        from hil.signals import load
+
+        return load(self.out / "signals.npz")
+
+    def stats(self, node: str) -> dict[str, Any]:
+        return json.loads((self.out / f"{node}.json").read_text())
+
+
+@pytest.fixture(scope="session")
+def scenario():
+    from hil.config import load_scenario
+
+    return load_scenario(SCENARIO)
+
+
+@pytest.fixture(scope="session")
+def dbc():
+    """The DBC loaded by cantools itself (strict), independently of hil's codec."""
+    import cantools
+
+    return cantools.database.load_file(str(DBC_PATH), strict=True)
+
+
+@pytest.fixture(scope="session")
+def sim_reference(scenario) -> Callable[[str], tuple[dict[str, np.ndarray], dict[str, Any]]]:
+    """``hil sim`` of the scenario per controller (default gains): (signals, metrics), cached."""
+    from hil.config import gain_set, load_plant_config
+    from hil.metrics import compute_metrics
+    from hil.sim import simulate
+
+    cache: dict[str, tuple[dict[str, np.ndarray], dict[str, Any]]] = {}
+
+    def get(controller: str) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        if controller not in cache:
+            _, gains = gain_set(None)
+            signals = simulate(scenario, controller, gains, load_plant_config(None))
+            cache[controller] = (signals, compute_metrics(signals, scenario,
+                                                          has_observer=controller == "smc-smdo"))
+        return cache[controller]
+
+    return get
+
+
+def _run_pair(bus: str, scenario, controller: str, out: Path, *, lockstep: bool) -> BusRun:
+    from hil.runner import RunOptions, run
+
+    result = run(RunOptions(scenario=scenario, controller=controller, bus=bus, lockstep=lockstep, out=out,
+                            rrd=False))
+    return BusRun(out, result)
+
+
+@pytest.fixture(scope="session")
+def lockstep_run(new_bus_spec, tmp_path_factory, scenario) -> Callable[[str], BusRun]:
+    """``hil run --lockstep`` of the scenario for ``controller`` (default gains), once per session."""
+    cache: dict[str, BusRun] = {}
+
+    def get(controller: str) -> BusRun:
+        if controller not in cache:
+            out = tmp_path_factory.mktemp(f"lockstep-{controller}")
+            cache[controller] = _run_pair(new_bus_spec(), scenario, controller, out, lockstep=True)
+        return cache[controller]
+
+    return get
+
+
+@pytest.fixture(scope="session")
+def realtime_run(new_bus_spec, tmp_path_factory, scenario) -> Callable[[int], BusRun]:
+    """Real-time ``hil run`` (rt set-up on) of the scenario with smc-smdo; ``attempt`` n is the n-th run."""
+    cache: dict[int, BusRun] = {}
+
+    def get(attempt: int = 0) -> BusRun:
+        if attempt not in cache:
+            out = tmp_path_factory.mktemp(f"realtime-{attempt}")
+            cache[attempt] = _run_pair(new_bus_spec(), scenario, "smc-smdo", out, lockstep=False)
+        return cache[attempt]
+
+    return get
+
+
+class Daemons:
+    """Start ``python -m hil.cli.<name>`` processes; :meth:`cleanup` kills what is left."""
+
+    def __init__(self, tmp: Path) -> None:
+        self.tmp = tmp
+        self.procs: list[tuple[subprocess.Popen[bytes], Any]] = []
+
+    def start(self, name: str, *args: str) -> subprocess.Popen[bytes]:
+        err = open(self.tmp / f"{name}.stderr.txt", "wb")  # noqa: SIM115 - closed in cleanup
+        proc = subprocess.Popen([sys.executable, "-m", f"hil.cli.{name}", *args], cwd=REPO,
+                                stdout=subprocess.DEVNULL, stderr=err)
+        self.procs.append((proc, err))
+        return proc
+
+    def stderr(self, name: str) -> str:
+        path = self.tmp / f"{name}.stderr.txt"
+        return path.read_text(errors="replace") if path.exists() else ""
+
+    @staticmethod
+    def stop(proc: subprocess.Popen[bytes], sig: int = signal.SIGTERM, grace_s: float = 10.0) -> int:
+        """Send ``sig`` (if still running) and wait for the exit; SIGKILL after ``grace_s``."""
+        if proc.poll() is None:
+            proc.send_signal(sig)
+            try:
+                proc.wait(grace_s)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(5)
+        return proc.returncode
+
+    def cleanup(self) -> None:
+        for proc, err in self.procs:
+            if proc.poll() is None:
+                proc.kill()
+                try:
+                    proc.wait(5)
+                except subprocess.TimeoutExpired:
+                    pass
+            err.close()
+
+
+@pytest.fixture
+def daemons(tmp_path: Path) -> Iterator[Daemons]:
+    d = Daemons(tmp_path)
+    try:
+        yield d
+    finally:
+        d.cleanup()
+
+
+def wait_for(predicate: Callable[[], bool], timeout_s: float, what: str, poll_s: float = 0.02) -> None:
+    """Poll ``predicate`` until true; fail the test naming ``what`` after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        time.sleep(poll_s)
+    pytest.fail(f"timed out after {timeout_s:g} s waiting for {what}", pytrace=False)
