@@ -20,7 +20,7 @@ Writing
 -------
 :meth:`CanLogWriter.write` snapshots the frame (id, flags, a copy of the data) into an in-memory queue (about
 1 µs) and returns; it never touches the file. A background thread drains the queue every ``flush_period_s``
-(0.2 s) through the python-can writer, yielding the GIL every 64 frames, then flushes the file (for BLF it
+(0.2 s) through the python-can writer, pausing 0.1 ms every 64 frames so that the loop gets the GIL, then flushes the file (for BLF it
 closes the current container, so that every flush leaves complete, readable containers). A frame with
 timestamp 0 or None (a frame built for sending) is stamped with ``time.time()`` in :meth:`write`. Every frame
 is written with the writer's ``channel``.
@@ -241,7 +241,7 @@ class CanLogWriter(can.Listener):
                 )
                 k += 1
                 if yield_gil and k % self._YIELD_EVERY == 0:
-                    time.sleep(0)  # let the control loop have the GIL
+                    time.sleep(1e-4)  # a real pause, so a waiting control loop gets the GIL (sleep(0) does not)
             self._sync()
         except Exception as e:  # noqa: BLE001 - never into the control loop
             self._fail(e)

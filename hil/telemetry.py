@@ -136,6 +136,7 @@ _VIEWER_RETRY_S = 3.0
 _VIEWER_PROBE_TIMEOUT_S = 0.25
 _VIEWER_FLUSH_TIMEOUT_S = 2.0
 _CLOSE_FLUSH_TIMEOUT_S = 10.0
+_YIELD_S = 1e-4  # background thread: pause between Rerun calls so the control loop gets the GIL
 
 
 # ------------------------------------------------------------------------------------------------ entity plan
@@ -333,6 +334,7 @@ class _ViewerLink(threading.Thread):
                 while self._queue:
                     for ent, idx, cols in self._queue.popleft():
                         self._stream.send_columns(ent, indexes=[idx], columns=cols)
+                        time.sleep(_YIELD_S)  # let the control loop have the GIL
                     sent = True
                 if sent:
                     try:
@@ -553,16 +555,20 @@ class Recorder:
         index = rr.TimeColumn(TIMELINE, duration=ns.view("timedelta64[ns]"))
         batch = []
         for ent, idx, names in self._plan:
+            # Each step holds the GIL for ~30-300 µs; a real sleep in between lets a waiting control loop take
+            # the GIL (sleep(0) does not: this thread would take it straight back).
+            if yield_gil:
+                time.sleep(_YIELD_S)
             k = len(names)
             if k == 1:
                 cols = rr.Scalars.columns(scalars=np.ascontiguousarray(v[:, idx[0]]))
             else:
                 cols = rr.Scalars.columns(scalars=v[:, idx].ravel()).partition(np.full(n, k, dtype=np.int32))
+            if yield_gil:
+                time.sleep(_YIELD_S)
             if self._rec is not None:
                 self._rec.send_columns(ent, indexes=[index], columns=cols)
             batch.append((ent, index, cols))
-            if yield_gil:
-                time.sleep(0)  # give the GIL back to the control loop between entities
         self.rows_sent += n
         if self._viewer is not None:
             self._viewer.submit(batch)
