@@ -93,6 +93,15 @@ def _mf4_missing(path: Path) -> LogError:
     )
 
 
+def _demote_current_thread() -> None:
+    """The writer thread must never compete with a real-time loop: drop an inherited SCHED_FIFO/RR."""
+    try:
+        if os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR):
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))  # Linux: this thread only
+    except (AttributeError, OSError):
+        pass
+
+
 def _open_file(path: Path, binary: bool) -> IO:
     """How :class:`CanLogWriter` opens its output (a seam for tests that simulate a full disk)."""
     if binary:
@@ -195,6 +204,7 @@ class CanLogWriter(can.Listener):
 
     # ------------------------------------------------------------------------------------------ background
     def _run(self) -> None:
+        _demote_current_thread()
         while not self._stop.wait(self.flush_period_s):
             self._drain(yield_gil=True)
 

@@ -139,6 +139,34 @@ _CLOSE_FLUSH_TIMEOUT_S = 10.0
 _YIELD_S = 1e-4  # background thread: pause between Rerun calls so the control loop gets the GIL
 
 
+def _demote_current_thread() -> None:
+    """Background work must never compete with a real-time loop: drop SCHED_FIFO/RR (inherited) to SCHED_OTHER."""
+    try:
+        if os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR):
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))  # Linux: this thread only
+    except (AttributeError, OSError):
+        pass
+
+
+def _in_background_thread(fn, *args):
+    """Run ``fn(*args)`` in a fresh SCHED_OTHER thread and return its result (threads rerun spawns inherit it)."""
+    box: dict[str, object] = {}
+
+    def run() -> None:
+        _demote_current_thread()
+        try:
+            box["result"] = fn(*args)
+        except BaseException as e:  # noqa: BLE001 - re-raised in the caller
+            box["error"] = e
+
+    th = threading.Thread(target=run, name="hil-telemetry-setup", daemon=True)
+    th.start()
+    th.join()
+    if "error" in box:
+        raise box["error"]  # type: ignore[misc]
+    return box.get("result")
+
+
 # ------------------------------------------------------------------------------------------------ entity plan
 def _split(name: str) -> tuple[str, str]:
     group, _, signal = name.rpartition("/")
@@ -316,6 +344,7 @@ class _ViewerLink(threading.Thread):
                 pass
 
     def run(self) -> None:
+        _demote_current_thread()
         try:
             while not self._halt.is_set():
                 self._wake.wait(1.0)
@@ -426,8 +455,6 @@ class Recorder:
         self._events: list[tuple[float, str, str]] = []
         self._styles = _static_styles(self._plan)
 
-        stream = rr.RecordingStream(application_id, recording_id=self.recording_id)
-        stream.set_log_time_enabled(False)
         if self.rrd_path is not None:
             parent = self.rrd_path.parent
             if not parent.is_dir():
@@ -437,16 +464,10 @@ class Recorder:
                     pass
             except OSError as e:
                 raise RecordingError(f"{self.rrd_path}: cannot write recording: {e.strerror or e}") from e
-            try:
-                stream.set_sinks(
-                    rr.FileSink(str(self.rrd_path)), default_blueprint=build_blueprint() if blueprint else None
-                )
-            except Exception as e:  # noqa: BLE001
-                raise RecordingError(f"{self.rrd_path}: cannot write recording: {e}") from e
-        self._rec = stream if self.rrd_path is not None else None  # None: viewer only, no file
-        if self._rec is not None:
-            for ent, style in self._styles:
-                stream.log(ent, style, static=True)
+            # created from a SCHED_OTHER thread: the batcher and file-writer threads rerun starts inherit that
+            self._rec = _in_background_thread(self._open_file_stream, blueprint)
+        else:
+            self._rec = None  # viewer only, no file
         # warm-up: the first TimeColumn / Scalars column construction imports extra modules (~0.3 s)
         rr.TimeColumn(TIMELINE, duration=np.zeros(1, dtype=np.int64))
         rr.Scalars.columns(scalars=np.zeros(2)).partition(np.array([2], dtype=np.int32))
@@ -467,6 +488,19 @@ class Recorder:
         if not _ATEXIT_REGISTERED:
             atexit.register(_close_all_at_exit)  # runs before rerun's own atexit shutdown (LIFO)
             _ATEXIT_REGISTERED = True
+
+    def _open_file_stream(self, blueprint: bool) -> rr.RecordingStream:
+        stream = rr.RecordingStream(self.application_id, recording_id=self.recording_id)
+        stream.set_log_time_enabled(False)
+        try:
+            stream.set_sinks(
+                rr.FileSink(str(self.rrd_path)), default_blueprint=build_blueprint() if blueprint else None
+            )
+        except Exception as e:  # noqa: BLE001
+            raise RecordingError(f"{self.rrd_path}: cannot write recording: {e}") from e
+        for ent, style in self._styles:
+            stream.log(ent, style, static=True)
+        return stream
 
     # -------------------------------------------------------------------------------------------- hot path
     def log(self, t_s: float, values: Sequence[float]) -> None:
@@ -518,6 +552,7 @@ class Recorder:
 
     # -------------------------------------------------------------------------------------------- sending
     def _run(self) -> None:
+        _demote_current_thread()
         while not self._stop.is_set():
             self._wake.wait(self.flush_period_s)
             self._wake.clear()

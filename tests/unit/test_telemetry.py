@@ -424,3 +424,42 @@ def test_only_telemetry_imports_rerun() -> None:
         if "import rerun" in src or "from rerun" in src:
             offenders.append(str(py.relative_to(ROOT)))
     assert offenders == []
+
+
+RT_CHILD = textwrap.dedent(
+    """
+    import os, sys, threading
+    from pathlib import Path
+    from hil.telemetry import Recorder
+    from hil.canlog import CanLogWriter
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(5))
+    except OSError:
+        print("skip"); sys.exit(0)
+    rec = Recorder(signals=["speed/actual_rpm"], recording_id="rt", rrd_path=Path(sys.argv[1]) / "rt.rrd")
+    w = CanLogWriter(Path(sys.argv[1]) / "rt.log")
+    rec.log(0.0, [1.0]); rec.flush()
+    import time; time.sleep(0.3)
+    ours = {rec._thread.native_id: "hil-telemetry", w._thread.native_id: "hil-canlog",
+            threading.main_thread().native_id: "main"}
+    for tid in sorted(os.listdir("/proc/self/task")):
+        name = ours.get(int(tid)) or open(f"/proc/self/task/{tid}/comm").read().strip()
+        print(name, os.sched_getscheduler(int(tid)))
+    rec.close(); w.close()
+    """
+)
+
+
+def test_background_threads_do_not_inherit_sched_fifo(tmp_path: Path) -> None:
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    out = subprocess.run([sys.executable, "-c", RT_CHILD, str(tmp_path)], capture_output=True, text=True,
+                         env=env, timeout=60, check=True).stdout
+    if out.strip() == "skip":
+        pytest.skip("SCHED_FIFO not permitted here")
+    policy = {}
+    for line in out.splitlines():
+        name, pol = line.rsplit(" ", 1)
+        policy.setdefault(name, set()).add(int(pol))
+    for name in ("hil-telemetry", "ChunkBatcher::c", "RecordingStream", "file_writer", "hil-canlog"):
+        assert policy.get(name) == {os.SCHED_OTHER}, (name, out)
+    assert policy["main"] == {os.SCHED_FIFO}  # the caller keeps its own policy
