@@ -17,6 +17,7 @@ resumes at the next future slot: missed cycles are never run in a burst, and a t
 from __future__ import annotations
 
 import math
+import os
 import time
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
@@ -40,13 +41,17 @@ class Clock(Protocol):
 class MonotonicClock:
     """The wall clock: ``time.monotonic``, sleep to ``t - spin_margin_s`` then spin to ``t``.
 
-    ``spin_margin_s = 0`` gives a plain ``time.sleep``. The spin is bounded by the margin on every call.
+    ``spin_margin_s = 0`` gives a plain ``time.sleep``. The spin is bounded by the margin on every call. With
+    ``spin_yield`` the spin calls ``os.sched_yield()`` each turn, so another SCHED_FIFO task of the same
+    priority on the core (they never preempt each other) can run meanwhile, e.g. to take a frame off the bus.
+    Off by default: it does not help either loop meet its own deadline.
     """
 
-    def __init__(self, spin_margin_s: float = 200e-6) -> None:
+    def __init__(self, spin_margin_s: float = 200e-6, spin_yield: bool = False) -> None:
         if not spin_margin_s >= 0.0:
             raise ValueError(f"spin_margin_s must be >= 0, got {spin_margin_s}")
         self.spin_margin_s = spin_margin_s
+        self.spin_yield = spin_yield
 
     def now(self) -> float:
         """``time.monotonic()``."""
@@ -62,8 +67,13 @@ class MonotonicClock:
             if rest <= margin:
                 break
             sleep(rest - margin)
-        while mono() < t:
-            pass
+        if self.spin_yield:
+            yield_ = os.sched_yield
+            while mono() < t:
+                yield_()
+        else:
+            while mono() < t:
+                pass
 
 
 class SimClock:

@@ -285,9 +285,10 @@ def apply_rt(opts: RtOptions = RtOptions()) -> RtReport:
         items.append(RtItem("gc", "off", "gc default"))
 
     if opts.keep_awake == "idle-spinner":
+        spin_cpu = opts.cpu if cpu_item.got else None  # pinning was refused: the spinner could not pin either
         try:
-            spinner_pid = _spawn_spinner(opts.cpu)
-            where = "" if opts.cpu is not None else " (unpinned)"
+            spinner_pid = _spawn_spinner(spin_cpu)
+            where = "" if spin_cpu is not None else " (unpinned)"
             items.append(RtItem("keep_awake", "ok", f"keep-awake idle-spinner pid {spinner_pid}{where}"))
         except OSError as err:
             items.append(RtItem("keep_awake", "refused", f"keep-awake idle-spinner refused ({_reason(err)})"))

@@ -35,6 +35,7 @@ default. Its cost is one vCPU kept busy at SCHED_IDLE (``spin%``), which anythin
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import resource
@@ -78,6 +79,25 @@ def _proc_cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+def _other_rt_tasks(cpu: int) -> list[str]:
+    """User processes other than this one that run SCHED_FIFO/RR and may run on ``cpu`` ("pid name")."""
+    found = []
+    for d in os.listdir("/proc"):
+        if not d.isdigit() or int(d) == os.getpid():
+            continue
+        pid = int(d)
+        try:
+            with open(f"/proc/{pid}/cmdline", "rb") as f:
+                if not f.read(1):  # kernel thread (irq threads, migration, watchdog)
+                    continue
+            if os.sched_getscheduler(pid) in (os.SCHED_FIFO, os.SCHED_RR) and cpu in os.sched_getaffinity(pid):
+                with open(f"/proc/{pid}/comm") as f:
+                    found.append(f"{pid} {f.read().strip()}")
+        except OSError:
+            continue
+    return found
+
+
 def _steal_s(cpu: int | None) -> float:
     """Host steal time of ``cpu`` (all CPUs if None) from /proc/stat, in seconds."""
     key = "cpu" if cpu is None else f"cpu{cpu}"
@@ -96,15 +116,33 @@ def _work(n: int) -> float:
     return acc
 
 
-def run_child(variant: str, seconds: float, rate_hz: float, work: int) -> dict[str, object]:
-    """Run one variant in this process and return its figures."""
+def run_child(
+    variant: str,
+    seconds: float,
+    rate_hz: float,
+    work: int,
+    spin_yield: bool = False,
+    start: float | None = None,
+    cpu: int | None = None,
+) -> dict[str, object]:
+    """Run one variant in this process and return its figures.
+
+    ``start``: the loop's t0 (monotonic); ``cpu``: the CPU for variants that pin (instead of their own).
+    """
     opts, margin = VARIANTS[variant]
+    if cpu is not None and opts.cpu is not None:
+        opts = dataclasses.replace(opts, cpu=cpu)
     report = apply_rt(opts)
     try:
         n = int(seconds * rate_hz)
-        loop = DeadlineLoop(1.0 / rate_hz, MonotonicClock(spin_margin_s=margin), stats_capacity=n + 16)
         spin_pid = report.spinner_pid
         time.sleep(0.2)  # let the spinner start
+        period = 1.0 / rate_hz
+        if start is not None and time.monotonic() + period > start:  # started late: keep the phase
+            start += (int((time.monotonic() - start) / period) + 2) * period
+        clock = MonotonicClock(spin_margin_s=margin, spin_yield=spin_yield)
+        loop = DeadlineLoop(period, clock, start=start, stats_capacity=n + 16)
+        others = set(_other_rt_tasks(opts.cpu)) if opts.cpu is not None else set()
         spin0 = _proc_cpu_s(spin_pid) if spin_pid else 0.0
         steal0 = _steal_s(opts.cpu)
         ru0 = resource.getrusage(resource.RUSAGE_SELF)
@@ -121,6 +159,8 @@ def run_child(variant: str, seconds: float, rate_hz: float, work: int) -> dict[s
         wall = time.monotonic() - w0
         ru1 = resource.getrusage(resource.RUSAGE_SELF)
         spin1 = _proc_cpu_s(spin_pid) if spin_pid else 0.0
+        if opts.cpu is not None:
+            others |= set(_other_rt_tasks(opts.cpu))
         steal1 = _steal_s(opts.cpu)
     finally:
         report.release()
@@ -128,6 +168,7 @@ def run_child(variant: str, seconds: float, rate_hz: float, work: int) -> dict[s
     return {
         "variant": variant,
         "rt": report.summary(),
+        "other_rt": sorted(others),
         "lateness": lat.to_dict(),
         "late100": int((lat.samples() > 100.0).sum()),
         "misses": loop.misses,
@@ -140,9 +181,14 @@ def run_child(variant: str, seconds: float, rate_hz: float, work: int) -> dict[s
     }
 
 
-def _spawn(variant: str, args: argparse.Namespace) -> subprocess.Popen[str]:
+def _spawn(variant: str, args: argparse.Namespace, start: float | None) -> subprocess.Popen[str]:
     cmd = [sys.executable, str(Path(__file__).resolve()), "--child", variant]
     cmd += ["--seconds", str(args.seconds), "--rate-hz", str(args.rate_hz), "--work", str(args.work)]
+    if args.spin_yield:
+        cmd.append("--spin-yield")
+    cmd += ["--cpu", str(args.cpu)]
+    if start is not None:
+        cmd += ["--start", repr(start)]
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
 
 
@@ -166,7 +212,11 @@ HEADER = (
 def _run_variant(v: str, args: argparse.Namespace) -> list[tuple[str, dict[str, object]]]:
     """Run variant ``v`` once (twice at once with ``--pair``); ``[(row name, figures)]``."""
     out_rows = []
-    procs = [_spawn(v, args) for _ in range(2 if args.pair else 1)]
+    starts: list[float | None] = [None, None]
+    if args.phase_us is not None:  # a common schedule, b shifted by the phase; 2 s for both to start up
+        t0 = time.monotonic() + 2.0
+        starts = [t0, t0 + args.phase_us * 1e-6]
+    procs = [_spawn(v, args, starts[i]) for i in range(2 if args.pair else 1)]
     for tag, p in zip("ab", procs):
         try:
             out, _ = p.communicate(timeout=args.seconds + 60)
@@ -202,12 +252,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--work", type=int, default=500, help="iterations of arithmetic per cycle (~20 us)")
     ap.add_argument("--repeat", type=int, default=1, help="runs per variant, interleaved; then medians")
     ap.add_argument("--pair", action="store_true", help="two loop processes per variant, as the two daemons")
+    ap.add_argument("--phase-us", type=float, help="with --pair: b's deadlines this far after a's (else random)")
+    ap.add_argument("--spin-yield", action="store_true", help="MonotonicClock(spin_yield=True)")
+    ap.add_argument("--cpu", type=int, default=1, help="CPU for the pinned variants (default 1)")
     ap.add_argument("--json", action="store_true", help="print one JSON object per run instead of the table")
     ap.add_argument("--child", help=argparse.SUPPRESS)
+    ap.add_argument("--start", type=float, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
 
     if args.child:
-        print(json.dumps(run_child(args.child, args.seconds, args.rate_hz, args.work)), flush=True)
+        r = run_child(args.child, args.seconds, args.rate_hz, args.work, args.spin_yield, args.start, args.cpu)
+        print(json.dumps(r), flush=True)
         return 0
 
     names = [v.strip() for v in args.variants.split(",") if v.strip()]
@@ -216,8 +271,11 @@ def main(argv: list[str] | None = None) -> int:
         known = ", ".join(VARIANTS)
         print(f"bench_clock: unknown variant(s) {', '.join(unknown)}; known: {known}", file=sys.stderr)
         return 2
-    print(f"# {args.rate_hz:.0f} Hz, {args.seconds:g} s per variant, work={args.work}, pair={args.pair}; "
-          "lateness/gap/compute in us")
+    print(f"# {args.rate_hz:.0f} Hz, {args.seconds:g} s per variant, work={args.work}, pair={args.pair}, "
+          f"phase_us={args.phase_us}, spin_yield={args.spin_yield}, cpu={args.cpu}; lateness/gap/compute in us")
+    others = _other_rt_tasks(args.cpu)
+    if others:
+        print(f"# warning: other SCHED_FIFO/RR processes may run on cpu{args.cpu}: {', '.join(others)}")
     if not args.json:
         print(HEADER)
     results: dict[str, list[dict[str, object]]] = {}
@@ -226,6 +284,8 @@ def main(argv: list[str] | None = None) -> int:
             for name, r in _run_variant(v, args):
                 results.setdefault(name, []).append(r)
                 print(json.dumps(r) if args.json else _row(name, r), flush=True)
+                if r["other_rt"] and not args.json:
+                    print(f"#   ^ other RT processes on the CPU during this run: {', '.join(r['other_rt'])}")
     if args.repeat > 1 and not args.json:
         print(f"# median of {args.repeat} runs per variant")
         for name, rs in results.items():

@@ -323,3 +323,21 @@ def test_mlockall_falls_back_without_onfault(monkeypatch: pytest.MonkeyPatch) ->
     monkeypatch.setattr(rt, "_libc_call", libc)
     rt._mlockall()
     assert calls == [rt.MCL_CURRENT, rt.MCL_FUTURE | rt.MCL_ONFAULT, rt.MCL_CURRENT | rt.MCL_FUTURE]
+
+
+def test_monotonic_clock_spin_yield(monkeypatch: pytest.MonkeyPatch) -> None:
+    state = {"t": 0.0}
+    yields: list[int] = []
+
+    def mono() -> float:
+        state["t"] += 1e-6
+        return state["t"]
+
+    monkeypatch.setattr(time, "monotonic", mono)
+    monkeypatch.setattr(time, "sleep", lambda dt: state.__setitem__("t", state["t"] + dt))
+    monkeypatch.setattr(os, "sched_yield", lambda: yields.append(1))
+    MonotonicClock(spin_margin_s=50e-6, spin_yield=True).sleep_until(0.001)
+    assert state["t"] >= 0.001 and 0 < len(yields) <= 50
+    yields.clear()
+    MonotonicClock(spin_margin_s=50e-6).sleep_until(0.002)
+    assert yields == []  # off by default
