@@ -31,9 +31,21 @@ Files
 -----
 ``close()`` (also on ``SystemExit`` from a SIGTERM handler, on leaving the ``with`` block, and at interpreter exit
 for recorders still open) sends every row logged so far, flushes and disconnects, which writes the RRD footer.
-``rerun rrd optimize`` is *not* run at close: batches of 0.5 s are already large chunks, and optimizing a
-one-minute file costs about a second of CPU, which the SIGTERM path should not pay. Use
-:func:`optimize_recording` after a run if a smaller or faster-loading file is wanted.
+Size (measured, ``tools/bench_telemetry.py``): about 0.9 MB per minute per *entity* at 1 kHz (its time column
+and row ids) plus up to 0.48 MB per minute per signal (float64; constant or integer-valued signals compress),
+so the plant's 20 signals in 8 group entities take ~13-14 MB/min, the controller's 9 in 4 entities ~6-8 MB/min.
+One entity for all signals of a process would be ~6.6 MB/min for 20 signals, but would lose the per-group entity
+paths of the design. ``rerun rrd optimize`` is *not* run at close: it takes 0.1-0.2 s per minute of recording
+and gains under 3 % here (0.5 s batches are already large chunks), and the SIGTERM path should not pay it. Use
+:func:`optimize_recording` after a run if wanted.
+
+Real time
+---------
+The background threads (and the batcher and file-writer threads rerun starts for the file stream) run
+SCHED_OTHER even when the Recorder is created from a SCHED_FIFO loop. rerun's tokio and jemalloc threads start
+when ``rerun`` is first imported: import this module before switching the process to real time. The Rerun calls
+of the background thread still hold the GIL for about 30-300 µs each; a loop that must not see that at all
+should log through a separate recorder process.
 
 Live viewer (``connect``)
 -------------------------
@@ -510,6 +522,8 @@ class Recorder:
         """
         if self._closed:
             return
+        if len(values) != self._nsig:  # numpy would broadcast a 1-element row over all columns
+            raise ValueError(f"log() got {len(values)} values for {self._nsig} signals")
         with self._lock:
             n = self._n
             if n == self._cap:
@@ -529,7 +543,7 @@ class Recorder:
     # -------------------------------------------------------------------------------------------- buffers
     def _new_buffer(self) -> tuple[np.ndarray, np.ndarray]:
         t = np.zeros(self._cap, dtype=np.float64)  # zeros: pages touched here, not in the loop
-        v = np.zeros((self._cap, max(self._nsig, 1)), dtype=np.float64)
+        v = np.zeros((self._cap, self._nsig), dtype=np.float64)
         return t, v
 
     def _rotate_locked(self) -> int:

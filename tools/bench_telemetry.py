@@ -17,7 +17,6 @@ import argparse
 import os
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -100,9 +99,9 @@ def free_running(out: Path, sim_s: float, flush: float) -> dict:
     data = rows(n)
     path = out / "free.rrd"
     cost = np.empty(n, dtype=np.int64)
-    p0, m0, w0 = time.process_time(), time.thread_time(), time.perf_counter()
     rec = telemetry.Recorder(signals=SIGNALS, recording_id="bench-free", rrd_path=path, flush_period_s=flush)
     tid = rec._thread.native_id
+    p0, m0, w0 = time.process_time(), time.thread_time(), time.perf_counter()
     pc = time.perf_counter_ns
     log = rec.log
     t0 = time.perf_counter()
@@ -112,17 +111,19 @@ def free_running(out: Path, sim_s: float, flush: float) -> dict:
         cost[k] = pc() - a
     loop_s = time.perf_counter() - t0
     bg_thread = thread_cpu_s(tid)
+    m1 = time.thread_time()
     c0 = time.perf_counter()
-    rec.close()
+    rec.close()  # sends what the thread has not yet sent, in this thread
     close_s = time.perf_counter() - c0
-    wall = time.perf_counter() - w0
-    other_cpu = (time.process_time() - p0) - (time.thread_time() - m0)
+    close_cpu = time.thread_time() - m1
+    other = (time.process_time() - p0) - (time.thread_time() - m0)  # CPU of every thread but this one
+    work = other + close_cpu
     size = path.stat().st_size
     us = cost / 1000.0
     print(f"[free-running] {n} rows × 20 signals ({sim_s:.0f} s sim) in {loop_s:.2f} s wall, close {close_s * 1e3:.0f} ms")
     print("  " + stats_line("log()", us))
-    print(f"  background CPU: recorder thread {bg_thread:.2f} s, all non-loop threads {other_cpu:.2f} s "
-          f"(= {1e3 * other_cpu / n:.1f} µs per row) over {wall:.1f} s wall")
+    print(f"  Rerun work off the loop (conversion, send, encode, write): {work:.2f} s CPU = {1e6 * work / n:.1f} µs "
+          f"per row (recorder thread {bg_thread:.2f} s before close, close {close_cpu:.2f} s, Rust threads the rest)")
     print(f"  file {size / 1e6:.2f} MB = {size / 1e6 / (sim_s / 60):.2f} MB per simulated minute "
           f"(buffers of {rec._cap} rows: the loop outran the {flush} s flush)")
     ok, msg = telemetry.verify_recording(path)
@@ -214,13 +215,13 @@ def canlog_bench(out: Path, cycles: int) -> None:
                 w.write(m)
                 cost[i] = pc() - a
                 i += 1
-            if k % 200 == 199:
-                time.sleep(0.001)  # let the writer thread run now and then, as in a paced loop
+            if k % 10 == 9:
+                time.sleep(0.005)  # ~ real time on average: the writer thread does the file work
         loop_s = time.perf_counter() - t0
+        bg = thread_cpu_s(tid)
         c0 = time.perf_counter()
         w.close()
         close_s = time.perf_counter() - c0
-        bg = thread_cpu_s(tid)
         us = cost / 1000.0
         print(f"[canlog {suffix}] {cycles * 3} frames: write() p50 {pct(us, 50):.2f} µs, p99 {pct(us, 99):.2f} µs, "
               f"max {us.max():.1f} µs; writer thread {1e6 * bg / (cycles * 3):.1f} µs CPU per frame "
@@ -239,11 +240,12 @@ def main(argv: list[str] | None = None) -> int:
         out = args.out or Path(tmp)
         out.mkdir(parents=True, exist_ok=True)
         print(f"rerun-sdk {telemetry.rr.__version__}, python {sys.version.split()[0]}, {os.cpu_count()} CPUs, "
-              f"switch interval {sys.getswitchinterval() * 1e3:.0f} ms, threads {threading.active_count()}")
+              f"load average {os.getloadavg()[0]:.1f} (timings are noisy when others run), "
+              f"switch interval {sys.getswitchinterval() * 1e3:.0f} ms")
         free = free_running(out, args.sim_s, args.flush)
         paced(out, args.paced_s, args.flush)
         optimize(free, out, args.sim_s)
-        canlog_bench(out, cycles=20000)
+        canlog_bench(out, cycles=6000)
     return 0
 
 

@@ -174,6 +174,8 @@ def test_wrong_row_length_raises_and_does_not_corrupt(tmp_path: Path) -> None:
         rec.log(0.0, [1.0, 2.0])
         with pytest.raises(ValueError):
             rec.log(0.001, [1.0, 2.0, 3.0])
+        with pytest.raises(ValueError):
+            rec.log(0.001, [9.0])  # would broadcast over both columns
         rec.log(0.002, [3.0, 4.0])
     got = T.read_recording(path, time_ns=True)
     np.testing.assert_array_equal(got["speed/actual_rpm"][0], [0, 2_000_000])
