@@ -154,6 +154,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.set_defaults(func=_cmd_report)
 
+    from hil.cli.replay import add_replay_parser, add_view_parser
+
+    add_replay_parser(sub)
+    add_view_parser(sub)
+
     return parser
 
 
