@@ -18,10 +18,11 @@ suffix   format                                       timestamps read back
 
 Writing
 -------
-:meth:`CanLogWriter.write` snapshots the frame (id, flags, a copy of the data) into an in-memory queue (about
-1 µs) and returns; it never touches the file. A background thread drains the queue every ``flush_period_s``
-(0.2 s) through the python-can writer, pausing 0.1 ms every 64 frames so that the loop gets the GIL, then flushes the file (for BLF it
-closes the current container, so that every flush leaves complete, readable containers). A frame with
+:meth:`CanLogWriter.write` snapshots the frame (id, flags, a copy of the data) into an in-memory queue
+(0.3-0.5 µs, see ``tools/bench_telemetry.py``) and returns; it never touches the file. A background thread
+(SCHED_OTHER) drains the queue every ``flush_period_s`` (0.2 s) through the python-can writer (3-4 µs of CPU
+per frame), pausing 0.1 ms every 32 frames so that a waiting loop gets the GIL, then flushes the file (for BLF
+it closes the current container, so that every flush leaves complete, readable containers). A frame with
 timestamp 0 or None (a frame built for sending) is stamped with ``time.time()`` in :meth:`write`. Every frame
 is written with the writer's ``channel``.
 
@@ -121,14 +122,15 @@ class CanLogWriter(can.Listener):
 
     FLUSH_PERIOD_S = 0.2
     MAX_QUEUE = 500_000  # frames (~100 MB); beyond this, frames are dropped and counted
-    _YIELD_EVERY = 64
+    _YIELD_EVERY = 32  # frames per GIL-holding step of the writer thread (~100 µs)
 
     def __init__(self, path: Path | str, channel: str = "vcan0", *, flush_period_s: float | None = None) -> None:
         self.path = Path(path)
         self.channel = channel
         self.error: LogError | None = None
         self.frames_written = 0
-        self.frames_dropped = 0
+        self._dropped_hot = 0  # counted by write() (caller's thread)
+        self._dropped_io = 0  # counted by the I/O path
         self._closed = True
         self._suffix = _suffix(self.path)
         if self._suffix == ".mf4" and not _have_asammdf():
@@ -178,11 +180,11 @@ class CanLogWriter(can.Listener):
     def write(self, msg: can.Message) -> None:
         """Queue one frame (a snapshot: the caller may reuse ``msg``). Never blocks, never raises on I/O."""
         if self._closed or self._failed:
-            self.frames_dropped += 1
+            self._dropped_hot += 1
             return
         q = self._queue
         if len(q) >= self.MAX_QUEUE:
-            self.frames_dropped += 1
+            self._dropped_hot += 1
             return
         q.append(
             (
@@ -201,6 +203,11 @@ class CanLogWriter(can.Listener):
         )
 
     on_message_received = write
+
+    @property
+    def frames_dropped(self) -> int:
+        """Frames not in the file: written after close() or a failure, over the queue limit, or lost in the failure."""
+        return self._dropped_hot + self._dropped_io
 
     # ------------------------------------------------------------------------------------------ background
     def _run(self) -> None:
@@ -276,7 +283,7 @@ class CanLogWriter(can.Listener):
         self._failed = True
         lost = len(self._queue) + self._pending_frames
         self._queue.clear()
-        self.frames_dropped += lost
+        self._dropped_io += lost
         why = f"[Errno {exc.errno}] {exc.strerror}" if isinstance(exc, OSError) and exc.errno else repr(exc)
         self.error = LogError(
             f"{self.path}: CAN log write failed ({why}); logging stopped, "
