@@ -164,6 +164,46 @@ def write_json(path: Path, data: dict[str, Any]) -> None:
     tmp.replace(path)
 
 
+def open_outputs(out: DaemonOutputs, signals: tuple[str, ...], *, blueprint: bool) -> tuple[Any, Any]:
+    """(recorder, CAN log writer) for a daemon's outputs; None where not asked for."""
+    import uuid
+
+    log = rec = None
+    if out.can_log is not None:
+        from hil.canlog import CanLogWriter
+
+        log = CanLogWriter(out.can_log)
+    if out.rrd is not None or out.rerun_connect is not None:
+        from hil.recorder_proc import RecorderProcess
+
+        rec = RecorderProcess(signals=signals, recording_id=out.recording_id or str(uuid.uuid4()),
+                              rrd_path=out.rrd, connect=out.rerun_connect, blueprint=blueprint)
+    return rec, log
+
+
+def close_outputs(out: DaemonOutputs, record: dict[str, Any], rec: Any, log: Any,
+                  bus: can.BusABC | None) -> list[str]:
+    """Save the per-cycle record, close recording, log and bus; return what could not be written."""
+    import numpy as np
+
+    errors: list[str] = []
+    if out.signals is not None:
+        try:
+            out.signals.parent.mkdir(parents=True, exist_ok=True)
+            np.savez_compressed(out.signals, **record)
+        except OSError as exc:
+            errors.append(f"signals {out.signals}: {exc.strerror}")
+    for closer, what in ((rec, "recording"), (log, "CAN log")):
+        if closer is not None:
+            try:
+                closer.close()
+            except Exception as exc:  # noqa: BLE001 - report, keep closing the rest
+                errors.append(f"{what}: {exc}")
+    if bus is not None:
+        bus.shutdown()
+    return errors
+
+
 @dataclass
 class Say:
     """Progress and status lines on stderr (the daemons' stdout stays free)."""

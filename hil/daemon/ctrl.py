@@ -10,12 +10,10 @@ commands zero current (sent every 10 ms); it recovers on the next valid feedback
 from __future__ import annotations
 
 import time
-import uuid
 from dataclasses import dataclass, field
 from typing import Any
 
 import can
-import numpy as np
 
 from hil.canbus.bus import open_bus
 from hil.canbus.codec import DEFAULT_DBC, Codec, RxTracker
@@ -23,7 +21,8 @@ from hil.canbus.e2e import E2EState
 from hil.control.base import SpeedController
 from hil.control.node import ControllerState, CtrlNode
 from hil.daemon.common import (BITRATE, DaemonOutputs, RtChoice, Say, Stop, TxCounter,
-                               block_stop_signals, install_stop_handlers, send, write_json)
+                               block_stop_signals, close_outputs, install_stop_handlers,
+                               open_outputs, send, write_json)
 from hil.stats import LatencyStats
 
 CTRL_SIGNALS = (
@@ -82,15 +81,7 @@ class CtrlDaemon:
     def _open(self) -> None:
         out = self.s.outputs
         self.bus = open_bus(self.s.bus, own_tx_ids=self.tx_ids)
-        if out.can_log is not None:
-            from hil.canlog import CanLogWriter
-
-            self.log = CanLogWriter(out.can_log)
-        if out.rrd is not None or out.rerun_connect is not None:
-            from hil.recorder_proc import RecorderProcess
-
-            self.rec = RecorderProcess(signals=CTRL_SIGNALS, recording_id=out.recording_id or str(uuid.uuid4()),
-                                rrd_path=out.rrd, connect=out.rerun_connect, blueprint=False)
+        self.rec, self.log = open_outputs(out, CTRL_SIGNALS, blueprint=False)
 
     def _t_sim(self) -> float:
         return max(self.k, 0) * self.s.cycle_s
@@ -244,20 +235,7 @@ class CtrlDaemon:
         errors: list[str] = []
         if self.rt_report is not None:
             self.rt_report.release()
-        if out.signals is not None:
-            try:
-                out.signals.parent.mkdir(parents=True, exist_ok=True)
-                np.savez_compressed(out.signals, **self.node.trimmed_record())
-            except OSError as exc:
-                errors.append(f"signals {out.signals}: {exc.strerror}")
-        for closer, what in ((self.rec, "recording"), (self.log, "CAN log")):
-            if closer is not None:
-                try:
-                    closer.close()
-                except Exception as exc:  # noqa: BLE001
-                    errors.append(f"{what}: {exc}")
-        if self.bus is not None:
-            self.bus.shutdown()
+        errors += close_outputs(out, self.node.trimmed_record(), self.rec, self.log, self.bus)
         stats = self.stats(result)
         if errors:
             stats["output_errors"] = errors

@@ -13,12 +13,10 @@ from __future__ import annotations
 
 import math
 import time
-import uuid
 from dataclasses import dataclass, field
 from typing import Any
 
 import can
-import numpy as np
 
 from hil.canbus.bus import open_bus
 from hil.canbus.codec import DEFAULT_DBC, Codec, RxTracker
@@ -26,7 +24,8 @@ from hil.canbus.e2e import E2EState
 from hil.clock import DeadlineLoop, MonotonicClock
 from hil.config import PlantConfig, Scenario
 from hil.daemon.common import (BITRATE, DaemonOutputs, RtChoice, Say, Stop, TxCounter,
-                               block_stop_signals, install_stop_handlers, send, write_json)
+                               block_stop_signals, close_outputs, install_stop_handlers,
+                               open_outputs, send, write_json)
 from hil.errors import BusError, PeerLostError
 from hil.plant.node import InverterState, PlantNode
 from hil.stats import LatencyStats
@@ -111,15 +110,7 @@ class PlantDaemon:
     def _open(self) -> None:
         out = self.s.outputs
         self.bus = open_bus(self.s.bus, own_tx_ids=self.tx_ids)
-        if out.can_log is not None:
-            from hil.canlog import CanLogWriter
-
-            self.log = CanLogWriter(out.can_log)
-        if out.rrd is not None or out.rerun_connect is not None:
-            from hil.recorder_proc import RecorderProcess
-
-            self.rec = RecorderProcess(signals=PLANT_SIGNALS, recording_id=out.recording_id or str(uuid.uuid4()),
-                                rrd_path=out.rrd, connect=out.rerun_connect, blueprint=True)
+        self.rec, self.log = open_outputs(out, PLANT_SIGNALS, blueprint=True)
 
     def _wait_for_controller(self) -> None:
         """Start the scenario clock only once the controller is on the bus (its MCU_Status)."""
@@ -377,22 +368,7 @@ class PlantDaemon:
         errors: list[str] = []
         if self.rt_report is not None:
             self.rt_report.release()
-        if out.signals is not None:
-            rec = self.node.trimmed_record()
-            rec["d_hat_bus"] = np.full(len(rec["t"]), self.d_hat_bus)
-            try:
-                out.signals.parent.mkdir(parents=True, exist_ok=True)
-                np.savez_compressed(out.signals, **rec)
-            except OSError as exc:
-                errors.append(f"signals {out.signals}: {exc.strerror}")
-        for closer, what in ((self.rec, "recording"), (self.log, "CAN log")):
-            if closer is not None:
-                try:
-                    closer.close()
-                except Exception as exc:  # noqa: BLE001 - report, keep closing the rest
-                    errors.append(f"{what}: {exc}")
-        if self.bus is not None:
-            self.bus.shutdown()
+        errors += close_outputs(out, self.node.trimmed_record(), self.rec, self.log, self.bus)
         stats = self.stats(result)
         if errors:
             stats["output_errors"] = errors
