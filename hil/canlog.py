@@ -258,7 +258,7 @@ class CanLogWriter(can.Listener):
                 )
                 k += 1
                 if yield_gil and k % self._YIELD_EVERY == 0:
-                    time.sleep(1e-4)  # a real pause, so a waiting control loop gets the GIL (sleep(0) does not)
+                    time.sleep(1e-4)  # a real pause, so a waiting control loop gets the GIL (sleep(0) may not)
             self._sync()
         except Exception as e:  # noqa: BLE001 - never into the control loop
             self._fail(e)

@@ -604,8 +604,8 @@ class Recorder:
         index = rr.TimeColumn(TIMELINE, duration=ns.view("timedelta64[ns]"))
         batch = []
         for ent, idx, names in self._plan:
-            # Each step holds the GIL for ~30-300 µs; a real sleep in between lets a waiting control loop take
-            # the GIL (sleep(0) does not: this thread would take it straight back).
+            # Each step holds the GIL for ~30-300 µs; a short real sleep in between lets a waiting control loop
+            # take the GIL (after sleep(0) this thread may well take it straight back).
             if yield_gil:
                 time.sleep(_YIELD_S)
             k = len(names)
