@@ -465,3 +465,25 @@ def test_background_threads_do_not_inherit_sched_fifo(tmp_path: Path) -> None:
     for name in ("hil-telemetry", "ChunkBatcher::c", "RecordingStream", "file_writer", "hil-canlog"):
         assert policy.get(name) == {os.SCHED_OTHER}, (name, out)
     assert policy["main"] == {os.SCHED_FIFO}  # the caller keeps its own policy
+
+
+def test_serve_binds_loopback_only(tmp_path: Path) -> None:
+    port = free_port()
+    rec = T.Recorder(signals=["speed/actual_rpm"], recording_id="srv", rrd_path=tmp_path / "s.rrd",
+                     connect=f"serve:{port}", flush_period_s=0.05)
+    with rec:
+        rec.log(0.0, [1.0])
+        deadline = time.monotonic() + 10
+        while not (rec.viewer_status or "").startswith("serving"):
+            assert time.monotonic() < deadline, rec.viewer_status
+            time.sleep(0.02)
+        assert rec.viewer_status == f"serving: rerun+http://127.0.0.1:{port}/proxy"
+        listening = set()
+        for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+            with open(table) as f:
+                for line in f.readlines()[1:]:
+                    local, state = line.split()[1], line.split()[3]
+                    addr, p = local.split(":")
+                    if state == "0A" and int(p, 16) == port:  # LISTEN
+                        listening.add(addr)
+        assert listening == {"0100007F"}  # 127.0.0.1, nothing on 0.0.0.0 or ::
