@@ -5,17 +5,18 @@ sets:
   fair:
     description: >-
       Equal robustness: every linearised loop (boundary layers as gains k3/phi) keeps a sensitivity peak
-      Ms <= 1.6 with 1 ms sampling plus one cycle of delay; within that, gains searched for the smallest
-      load-step speed drop (tools/tune_fair.py).
+      Ms <= 1.6 with 1 ms sampling plus one cycle of delay, broken at the plant input and at the measured
+      speed; within that, gains searched for the smallest load-step speed drop (tools/tune_fair.py).
     pi: {kp: 31.79, ki: 1546.0}
     smc-sign: {c: 49.32, k1: 230.9, k3: 2.5, phi: 1.0}
     smc-sat: {c: 49.32, k1: 46.18, k3: 42.47, phi: 2.0}
-    smc-smdo: {c: 139.2, k1: 115.0, k3: 1.653, phi: 0.5}
+    smc-smdo: {c: 1.177, k1: 109.5, k3: 31.46, phi: 10.0}
     observer: {omega_o: 543.7, phi0: 0.5}
   paper:
     description: >-
-      Paper-style: a soft PI (as the paper's 185 rpm drop and 0.31 s recovery imply) against strong
-      sliding-mode gains and a fast observer.
+      Paper-style: a soft PI calibrated to the paper's PI figures (185 rpm drop, 0.31 s recovery on
+      paper-load-step; tools/tune_fair.py --paper) against strong sliding-mode gains and a fast observer
+      (not Ms-bounded).
     pi: {kp: 1.72, ki: 14.1}
     smc-sign: {c: 50.0, k1: 150.0, k3: 5.0, phi: 1.0}
     smc-sat: {c: 50.0, k1: 150.0, k3: 20.0, phi: 5.0}

@@ -327,3 +327,15 @@ def sensitivity_peak(name: str, gains: GainSet, cfg: PlantConfig, *, break_at: s
 def pi_equivalent(c: float, k1: float, g_sw: float, a0: float) -> tuple[float, float]:
     """(kp, ki) of the PI that an SMC is inside its boundary layer (no observer)."""
     return (c + k1) / a0 + g_sw, c * (k1 / a0 + g_sw)
+
+
+def worst_ms(name: str, gains: GainSet, cfg: PlantConfig, *, current: str = "exact",
+             sign_gain: float = 0.0, n: int = 4000) -> float:
+    """The larger Ms of the loop broken at the plant input and at the measured speed.
+
+    For PI and SMC (no iq feedback) the two coincide; for SMC-SMDO the speed break is usually the
+    larger. The fair gain set bounds this value.
+    """
+    vals = [loop(name, gains, cfg, break_at=b, current=current, sign_gain=sign_gain).ms(n)[0]
+            for b in (("input", "speed") if name == "smc-smdo" else ("input",))]
+    return max(vals)

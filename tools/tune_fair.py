@@ -3,13 +3,17 @@
 
 Fair (DESIGN.md §1): every linearised loop — 1 ms sampling plus one cycle of command delay, the exact
 10 kHz current loop, boundary layers taken as gains k3/phi, the SMDO linear (see hil/linear.py) — keeps
-a sensitivity peak Ms <= 1.6 (loop broken at the plant input); within that, each controller's gains are
+a sensitivity peak Ms <= 1.6, broken at the plant input *and* at the measured speed (they coincide for
+PI and SMC; for SMC-SMDO, whose observer also feeds back the measured iq, the speed break is the
+stricter one: hil.linear.worst_ms); within that, each controller's gains are
 searched for the smallest speed drop on `paper-load-step` (from hil.sim.simulate, the same code and
 frame quantisation as the daemons). Extras every candidate must meet:
 
 - the rise time on `paper-speed-step` stays within 5 % of the torque-envelope limit (hard);
 - the overshoot on `paper-speed-step` is <= 5 % (hard when some candidate meets it, else minimised);
-- no limit cycle: peak-to-peak iq over the last 0.2 s of `paper-load-step` <= 2 A.
+- no limit cycle: peak-to-peak iq over the last 0.2 s of `paper-load-step` <= 2 A;
+- settled before the load step: mean |speed error| over the 0.2 s before it <= 1 rpm (else the "drop"
+  measures a transient that has not died out, and can even come out negative).
 
 Search, per controller: the linear loop depends on two or three numbers, so the tool walks a grid of the
 loop's *shape* and, for each shape, bisects the overall gain up to the Ms bound (Ms rises with gain); the
@@ -53,7 +57,7 @@ sys.path.insert(0, str(ROOT))
 
 from hil.config import DEFAULT_GAINS_CONFIG, GainSet, gain_set, load_plant_config, load_scenario  # noqa: E402
 from hil.control import CONTROLLERS, nominal_model  # noqa: E402
-from hil.linear import loop  # noqa: E402
+from hil.linear import worst_ms  # noqa: E402
 from hil.metrics import compute_metrics  # noqa: E402
 from hil.report import default_quantisers, envelope_rise_time_s  # noqa: E402
 from hil.sim import simulate  # noqa: E402
@@ -62,7 +66,8 @@ MS_MAX = 1.6
 OVERSHOOT_MAX_PCT = 5.0
 RISE_TOL = 0.05
 RIPPLE_MAX_A = 2.0
-DROP_TIE = 1.01  # drops within 1 % are a tie
+DROP_TIE = 0.01  # drops within 1 % of the best are a tie
+SETTLED_RPM = 1.0  # the speed step must have settled before the load step (mean |error| over 0.2 s)
 PAPER_PI_DROP_RPM = 185.0
 PAPER_PI_RECOVERY_S = 0.31
 
@@ -85,6 +90,7 @@ class Result:
     ripple: float | None = None
     rise: float | None = None
     overshoot: float | None = None
+    pre_error: float | None = None  # mean |error| over the 0.2 s before the load step [rpm]
     note: str = ""
     extra: dict = field(default_factory=dict)
 
@@ -94,6 +100,8 @@ class Result:
         if self.rise is None or self.rise > rise_limit * (1 + RISE_TOL):
             return False
         if self.ripple is None or self.ripple > RIPPLE_MAX_A:
+            return False
+        if self.pre_error is None or self.pre_error > SETTLED_RPM:
             return False
         if need_overshoot and (self.overshoot is None or self.overshoot > OVERSHOOT_MAX_PCT):
             return False
@@ -124,7 +132,7 @@ class Tuner:
         return time.perf_counter() - self.t0 > self.budget
 
     def ms(self, name: str, gains: GainSet) -> float:
-        return loop(name, gains, self.cfg).ms(1500)[0]
+        return worst_ms(name, gains, self.cfg, n=1500)
 
     def evaluate(self, name: str, gains: GainSet, note: str = "") -> Result:
         r = Result(name, gains, self.ms(name, gains), note=note)
@@ -135,6 +143,7 @@ class Tuner:
         m2 = compute_metrics(simulate(self.speed_step, name, gains, self.cfg, self.q), self.speed_step, obs)
         self.n_sims += 2
         r.drop, r.recovery, r.ripple = m1["speed_drop_rpm"], m1["recovery_time_s"], m1["iq_ripple_a"]
+        r.pre_error = m1["steady_state_error_rpm"]
         r.rise, r.overshoot = m2["rise_time_s"], m2["overshoot_pct"]
         r.extra["no_load_ripple"] = m2["iq_ripple_a"]
         return r
@@ -167,7 +176,7 @@ class Tuner:
         if not ok:
             raise RuntimeError(f"no feasible candidate among {len(results)}")
         best = min(r.drop for r in ok)
-        near = [r for r in ok if r.drop <= DROP_TIE * best]
+        near = [r for r in ok if r.drop <= best + DROP_TIE * abs(best)]
         return min(near, key=lambda r: (math.inf if r.recovery is None else r.recovery, r.drop))
 
     def line(self, r: Result) -> str:
@@ -200,24 +209,22 @@ class Tuner:
         return self.refine("pi", res, family, 0.05, 1000)
 
     def refine(self, name: str, res: list[Result], family, lo: float, hi: float, rounds: int = 4) -> Result:
-        """Finer grids around the best shape, re-centred while the best sits on the grid's edge."""
+        """Finer grids around the best shape, re-centred until the centre stays the best (pattern search)."""
+        done: set = set()
         for _ in range(rounds):
             best = self.pick(res)
             shape = best.extra["shape"]
+            if shape in done or self.out_of_time():
+                break
+            done.add(shape)
             if isinstance(shape, tuple):
                 c, wo = shape
                 grid = [(cc, ww) for cc in np.geomspace(c / 1.5, c * 1.5, 5)
-                        for ww in np.geomspace(wo / 1.4, wo * 1.4, 5)]
+                        for ww in np.geomspace(wo / 1.4, wo * 1.4, 5) if (cc, ww) != shape]
             else:
-                grid = list(np.geomspace(shape / 1.5, shape * 1.5, 7))
+                grid = [x for x in np.geomspace(shape / 1.5, shape * 1.5, 7) if x != shape]
             res = res + self.scan(name, grid, family, lo, hi)
-            new = self.pick(res)
-            edge = new.extra["shape"] in (grid[0], grid[-1]) or (
-                isinstance(shape, tuple) and (new.extra["shape"][0] in (grid[0][0], grid[-1][0])
-                                              or new.extra["shape"][1] in (grid[0][1], grid[-1][1])))
-            if not edge or self.out_of_time():
-                break
-            self.log(f"{name}: best on the grid edge, re-centring")
+            self.log(f"{name}: refined around {fmt_shape(shape)} -> {fmt_shape(self.pick(res).extra['shape'])}")
         return self.pick(res)
 
     # ------------------------------------------------------------------ SMC
@@ -245,7 +252,7 @@ class Tuner:
             return make
 
         if name == "smc-smdo":
-            shapes = [(c, wo) for c in np.geomspace(2, 200, 7) for wo in np.geomspace(50, 800, 6)]
+            shapes = [(c, wo) for c in np.geomspace(0.5, 200, 8) for wo in np.geomspace(50, 800, 6)]
         else:
             shapes = list(np.geomspace(2, 300, 10))
         res = self.scan(name, shapes, family, 1e-3, 1e3)
@@ -280,6 +287,8 @@ class Tuner:
                     if self.out_of_time():
                         break
                     groups = {name: self._smc_group(c, h, frac, phi)}
+                    if groups[name]["k3"] > self.model.i_max_a:
+                        continue  # a switching gain beyond the current limit only saturates
                     if wo is not None:
                         groups["observer"] = {"omega_o": wo, "phi0": phi0}
                     note = f"k3/phi share {frac} phi={phi}" + (f" phi0={phi0}" if phi0 else "")
@@ -290,7 +299,7 @@ class Tuner:
         if not feas:
             return lin
         best = min(r.drop for r in feas)
-        near = [r for r in feas if r.drop <= DROP_TIE * best]
+        near = [r for r in feas if r.drop <= best + DROP_TIE * abs(best)]
         # smallest layers first (most sliding-mode-like), then the larger switching share
         chosen = min(near, key=lambda r: (r.extra["phi"] * (r.extra["phi0"] or 1.0), -r.extra["frac"]))
         self.log(f"{name:8s} layers: {self.line(chosen)}")
