@@ -63,6 +63,7 @@ class CtrlDaemon:
         self.compute = LatencyStats()
         self.k = -1
         self.last_fb_counter: int | None = None
+        self.last_fb_time: float | None = None
         self.fb_frames = 0
         self.e2e_errors = 0
         self.faults: list[float] = []
@@ -110,12 +111,7 @@ class CtrlDaemon:
             return
         self.fb_frames += 1
         if decoded.crc_ok and decoded.dlc_ok and decoded.counter is not None:
-            c = decoded.counter
-            if self.last_fb_counter is None:
-                self.k = 0
-            else:
-                self.k += (c - self.last_fb_counter) % 16
-            self.last_fb_counter = c
+            self._track_cycle(decoded.counter, time.monotonic())
         if state is not E2EState.OK:
             self.e2e_errors += 1
             return
@@ -136,6 +132,25 @@ class CtrlDaemon:
             self.rec.log(self._t_sim(), (
                 self.node.last_d_hat, self.node.last_sliding, self.late_last, self.compute_last, 0.0,
                 self.late_last, float(self.status_misses), float(state), float(self.e2e_errors)))
+
+    def _track_cycle(self, counter: int, now: float) -> None:
+        """Which plant cycle k a feedback frame belongs to.
+
+        The 4-bit counter gives k modulo 16 exactly; in real time the clock says roughly how many cycles
+        passed since the previous feedback (the plant skips slots when it stalls, and sends no frame for
+        them), so the step is the value congruent to the counter delta that is nearest to the clock's
+        count. In lock-step no slot is ever skipped and the counter delta alone is exact.
+        """
+        if self.last_fb_counter is None:
+            self.k = 0
+        else:
+            step = (counter - self.last_fb_counter) % 16
+            if not self.s.lockstep and self.last_fb_time is not None:
+                elapsed = (now - self.last_fb_time) / self.s.cycle_s
+                step += 16 * max(0, round((elapsed - step) / 16))
+            self.k += step
+        self.last_fb_counter = counter
+        self.last_fb_time = now
 
     def _send_status(self) -> None:
         assert self.bus is not None

@@ -263,9 +263,12 @@ class PlantDaemon:
             while (msg := bus.recv(0.0)) is not None:
                 self._handle(msg, t_sim)
             # slots missed while we were not running: physics advances, no frames, counted
+            fb_enc = self.enc["INV_Feedback"]
             for j in range(k_done + 1, k):
                 node.advance(j)
                 self._record(j)
+                # the counter counts cycles: a receiver sees the gap (WRONG_SEQUENCE) and can tell k
+                fb_enc.next_counter = (fb_enc.next_counter + 1) % 16
             self._supervise(k, t_sim)
             self._send_cycle_frames(k)
             node.advance(k)

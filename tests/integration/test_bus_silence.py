@@ -246,9 +246,6 @@ def test_controller_recovers_when_a_frozen_plant_resumes(paused_plant_run):
 
 
 @pytest.mark.timeout(60)
-@pytest.mark.xfail(strict=True, reason="hil/daemon/ctrl.py counts its cycle index k in feedback frames "
-                   "(counter deltas), so every slot the plant skips puts the controller's record one cycle "
-                   "behind the plant's for the rest of the run")
 def test_controller_record_stays_on_the_plant_cycle_grid(paused_plant_run):
     """The controller's per-feedback record (its k) names the plant cycle it answered, skipped slots or not:
     the last feedback, of cycle 1999, must be recorded as k = 1999 (merge() relies on it)."""
