@@ -267,6 +267,7 @@ class Replayer:
         clock, bus, msgs, rel = self.clock, self.bus, self.msgs, self.rel
         now_f, sleep_until = clock.now, clock.sleep_until
         late_after = self.late_after_s
+        stop = self.should_stop
         add = st.error_us.add
         wall = time.time
         started = now_f()
@@ -277,8 +278,8 @@ class Replayer:
                     due = base + rel[i]
                     if due - now_f() > _DRAIN_IF_REST_S:
                         self._drain()
-                        if self.should_stop is not None and self.should_stop():
-                            raise ReplayStopped("request")
+                    if stop is not None and stop():
+                        raise ReplayStopped("request")
                     sleep_until(due)
                     t = now_f()
                     msg.timestamp = wall()

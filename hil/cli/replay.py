@@ -124,7 +124,14 @@ def _timed(args: argparse.Namespace) -> int:
     chosen = select_frames(frames, ids)
     if not chosen:
         raise ConfigError(f"{args.log}: no frame matches ({what}); {len(frames)} frames in the log")
-    replayer = Replayer(chosen, open_bus(args.bus), speed=args.speed, passes=passes)
+    if not (args.speed > 0 and args.speed != float("inf")):
+        raise ConfigError(f"--speed must be a positive number, got {args.speed:g}")
+    bus = open_bus(args.bus)
+    try:
+        replayer = Replayer(chosen, bus, speed=args.speed, passes=passes)
+    except BaseException:
+        bus.shutdown()
+        raise
     times = "until SIGINT" if passes is None else f"{passes} pass{'es' if passes != 1 else ''}"
     if not args.json:
         _say(f"{args.log} -> {args.bus}: {len(chosen)} of {len(frames)} frames ({what}), "
