@@ -5,13 +5,15 @@ One clock everywhere: :func:`time.monotonic` (``CLOCK_MONOTONIC`` on Linux, 1 ns
 compared between the two daemons on one host. (On Linux ``time.perf_counter`` reads the same clock.)
 
 :class:`MonotonicClock` sleeps to the deadline minus ``spin_margin_s`` and spins the rest. The spin per call
-is bounded by the margin, so a 1 kHz SCHED_FIFO loop with the default 200 µs margin spins at most 20 % of a core,
-well under the kernel's RT throttling limit (a FIFO task using more than 95 % of a core is paused ~50 ms/s).
+is bounded by the margin, so a 1 kHz SCHED_FIFO loop with the default 200 µs margin spins at most 20 % of a
+core, well under the kernel's RT throttling limit (a FIFO task using more than 95 % of a core is paused
+~50 ms/s).
 Keep the margin well below the period: :class:`DeadlineLoop` refuses a margin of half a period or more.
 
 :class:`DeadlineLoop` keeps absolute deadlines ``t0 + k * period``. When :meth:`DeadlineLoop.wait` is called
 after one or more deadlines have already passed, those slots are skipped, counted in ``misses``, and the loop
-resumes at the next future slot: missed cycles are never run in a burst, and a tick never starts before its deadline.
+resumes at the next future slot: missed cycles are never run in a burst, and a tick never starts before its
+deadline.
 """
 
 from __future__ import annotations

@@ -12,16 +12,17 @@ such CPU, ...) is recorded in the :class:`RtReport` and never raises:
 4. ``timer_slack_ns``: ``prctl(PR_SET_TIMERSLACK)`` (the default 50 µs slack adds ~50 µs to every sleep);
 5. ``dma_latency``: hold ``/dev/cpu_dma_latency`` open at 0 (no deep C-states while the file is open);
 6. ``gc_mode``: ``gc.freeze()`` (start-up objects leave the collector's view) or ``gc.disable()``;
-7. ``keep_awake="idle-spinner"``: a child ``python -c`` busy loop at ``SCHED_IDLE`` on the same CPU, so the vCPU
-   never halts between cycles (waking a halted vCPU is the main latency source on a VM). It only runs when
-   nothing else on that CPU wants to, costs the loop nothing, and is killed with its parent by
+7. ``keep_awake="idle-spinner"``: a child ``python -c`` busy loop at ``SCHED_IDLE`` on the same CPU, so the
+   vCPU never halts between cycles (waking a halted vCPU is the main latency source on a VM). It only runs
+   when nothing else on that CPU wants to, costs the loop nothing, and is killed with its parent by
    ``PR_SET_PDEATHSIG`` (it also polls ``getppid``). ``PR_SET_PDEATHSIG`` fires when the *thread* that started
    it exits: call :func:`apply_rt` from the daemon's main thread.
 
-The default ``keep_awake`` is ``"idle-spinner"``; ``tools/bench_clock.py`` measured it (see its docstring):
-with FIFO on a pinned CPU, the spinner cut the 1 kHz wake-lateness tail by one to two orders of magnitude,
-while ``dma_latency`` did not help on this VM. Both daemons call this with the same ``cpu``; each starts its own
-spinner, and two ``SCHED_IDLE`` spinners on one CPU cost no more than one.
+The default ``keep_awake`` is ``"idle-spinner"``, from ``tools/bench_clock.py`` (figures in its docstring):
+with FIFO on a pinned CPU at 1 kHz, the spinner cut the wake-lateness p99 about 3x on a quiet VM (as did
+``dma_latency``) and about 40x on a loaded one (where ``dma_latency`` did not help). Both daemons call this
+with the same ``cpu``; each starts its own spinner, and two ``SCHED_IDLE`` spinners on one CPU cost no more
+than one.
 
 :meth:`RtReport.release` (or leaving ``with apply_rt(...) as rt:``) stops the spinner, closes the dma fd and
 undoes the gc change; scheduling, affinity and memory locks stay as they are.
@@ -129,7 +130,7 @@ class RtReport:
         return tuple(it for it in self.items if it.status == "refused")
 
     def summary(self) -> str:
-        """One line, e.g. ``rt: SCHED_FIFO 50 ok, cpu1 ok, mlockall ok, ..., keep-awake idle-spinner pid 12``."""
+        """One line: ``rt: SCHED_FIFO 50 ok, cpu1 ok, mlockall ok, ..., keep-awake idle-spinner pid 9``."""
         return "rt: " + ", ".join(it.text for it in self.items)
 
     def release(self) -> None:

@@ -1,12 +1,16 @@
 #!/usr/bin/env python3
 """Benchmark the 1 kHz DeadlineLoop under each keep-awake / RT variant, and print a table.
 
-Usage: ``python tools/bench_clock.py [--seconds 10] [--variants sleep,fifo,fifo-spinner,fifo-dma] [--pair]``
+Usage: ``python tools/bench_clock.py [--seconds 10] [--variants sleep,fifo,...] [--repeat N] [--pair]``
 
-Each variant runs in a fresh child process (so no RT setting leaks from one into the next): ``apply_rt`` with
-the variant's options, then a ``DeadlineLoop`` at ``--rate-hz`` on ``MonotonicClock`` for ``--seconds``, with a
-fixed piece of Python arithmetic per cycle (``--work``, ~20 µs hot) standing in for the controller. With
-``--pair`` two such processes run at once with the same options, as the two daemons do (rows ``/a``, ``/b``).
+Each variant runs in a fresh child process (so no RT setting leaks from one into the next): ``apply_rt``
+with the variant's options (pinned variants on ``--cpu``, default 1), then a ``DeadlineLoop`` at
+``--rate-hz`` on ``MonotonicClock`` for ``--seconds``, with a fixed piece of Python arithmetic per cycle
+(``--work``, ~20 µs hot) standing in for the controller. With ``--pair`` two such processes run at once with
+the same options, as the two daemons do (rows ``/a``, ``/b``; ``--phase-us`` puts b's deadlines that far after
+a's, else the phase is random). ``--repeat N`` interleaves N runs of every variant and adds a row of medians.
+A warning line names any other user process that runs SCHED_FIFO/RR on the CPU during a run: its figures then
+measure that contention too.
 
 Columns: wake lateness p50/p99/p99.9/max in µs; ``>100us``: ticks woken more than 100 µs late; ``misses``:
 slots skipped (deadline passed before ``wait()`` was called); ``gap``: longest time between two wakes minus
@@ -24,12 +28,22 @@ Variants (``RtOptions`` + spin margin):
 - ``fifo-spinner-dma``: both;
 - ``fifo-spinner-nospin``: ``fifo-spinner`` with margin 0 (plain sleep; the spinner alone).
 
-Measured on the 2-vCPU dev VM (Linux 6.18, Python 3.11), 10 s per variant, 1 kHz; see the report in the commit
-that set ``RtOptions.keep_awake``. Figures differ from run to run because the host pauses the VM now and then;
-the spinner's effect was consistent across runs: it removes the halted-vCPU wake-up from every cycle, which
-brings p99 from tens of µs to ~1 µs and cuts the late-tick count. ``dma_latency`` changes little on this guest
-(it has no deep C-states to forbid; the halt itself is the cost). Hence ``keep_awake="idle-spinner"`` is the
-default. Its cost is one vCPU kept busy at SCHED_IDLE (``spin%``), which anything else may preempt.
+Measured on the shared 2-vCPU dev VM (Linux 6.18, Python 3.11), 1 kHz, 10 s per run, one loop; medians over
+runs, wake lateness in µs (p50 / p99 / p99.9; ``>100``: late ticks of 10 000; ``miss``: skipped slots):
+
+    variant        quieter VM (8 runs each)               loaded VM (3 runs, load 6, others' RT jobs on cpu1)
+    sleep          104 / 392 / 2045   >100 6112  miss 64    103 / 3120 / 7143   >100 5373  miss 950
+    fifo           0.9 /  73 /  574   >100   66  miss 12    1.4 /  490 / 23886  >100  495  miss 1169
+    fifo-spinner   0.6 /  28 /  217   >100   23  miss 80    0.8 /   10 /  129   >100   11  miss 9
+    fifo-dma       0.5 /  11 /  440   >100   24  miss 19    1.5 /  376 / 10150  >100  340  miss 880
+
+Runs vary a lot (quieter-VM p99 of fifo-spinner ranged 3–290 µs, of fifo-dma 3–343 µs), and every variant
+saw stalls of tens of ms up to 6 s outside the sleep (``gap``; the skipped slots count as misses) while the
+host or other work held the vCPU; the two longest (5.5 and 5.9 s) were both in spinner runs. On a quieter VM
+the spinner and ``dma_latency`` both cut the p99 and the late count of plain FIFO by ~3x; on a loaded VM only
+the spinner held (p99 10 vs 376–490 µs). Hence the default ``RtOptions.keep_awake = "idle-spinner"``
+(``dma_latency`` stays off). The spinner's cost is the idle time of its vCPU (``spin%`` 40–77 %), which any
+other task preempts.
 """
 
 from __future__ import annotations
@@ -80,17 +94,21 @@ def _proc_cpu_s(pid: int) -> float:
 
 
 def _other_rt_tasks(cpu: int) -> list[str]:
-    """User processes other than this one that run SCHED_FIFO/RR and may run on ``cpu`` ("pid name")."""
+    """User processes (not this one nor a sibling) running SCHED_FIFO/RR that may use ``cpu``: "pid name"."""
     found = []
     for d in os.listdir("/proc"):
         if not d.isdigit() or int(d) == os.getpid():
             continue
         pid = int(d)
         try:
+            with open(f"/proc/{pid}/stat") as f:
+                if int(f.read().rsplit(")", 1)[1].split()[1]) == os.getppid():  # a --pair sibling
+                    continue
             with open(f"/proc/{pid}/cmdline", "rb") as f:
                 if not f.read(1):  # kernel thread (irq threads, migration, watchdog)
                     continue
-            if os.sched_getscheduler(pid) in (os.SCHED_FIFO, os.SCHED_RR) and cpu in os.sched_getaffinity(pid):
+            rt_policy = os.sched_getscheduler(pid) in (os.SCHED_FIFO, os.SCHED_RR)
+            if rt_policy and cpu in os.sched_getaffinity(pid):
                 with open(f"/proc/{pid}/comm") as f:
                     found.append(f"{pid} {f.read().strip()}")
         except OSError:
@@ -252,7 +270,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--work", type=int, default=500, help="iterations of arithmetic per cycle (~20 us)")
     ap.add_argument("--repeat", type=int, default=1, help="runs per variant, interleaved; then medians")
     ap.add_argument("--pair", action="store_true", help="two loop processes per variant, as the two daemons")
-    ap.add_argument("--phase-us", type=float, help="with --pair: b's deadlines this far after a's (else random)")
+    ap.add_argument("--phase-us", type=float, help="with --pair: b's deadlines this far after a's")
     ap.add_argument("--spin-yield", action="store_true", help="MonotonicClock(spin_yield=True)")
     ap.add_argument("--cpu", type=int, default=1, help="CPU for the pinned variants (default 1)")
     ap.add_argument("--json", action="store_true", help="print one JSON object per run instead of the table")
@@ -261,7 +279,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     if args.child:
-        r = run_child(args.child, args.seconds, args.rate_hz, args.work, args.spin_yield, args.start, args.cpu)
+        a = args
+        r = run_child(a.child, a.seconds, a.rate_hz, a.work, a.spin_yield, a.start, a.cpu)
         print(json.dumps(r), flush=True)
         return 0
 
@@ -272,7 +291,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"bench_clock: unknown variant(s) {', '.join(unknown)}; known: {known}", file=sys.stderr)
         return 2
     print(f"# {args.rate_hz:.0f} Hz, {args.seconds:g} s per variant, work={args.work}, pair={args.pair}, "
-          f"phase_us={args.phase_us}, spin_yield={args.spin_yield}, cpu={args.cpu}; lateness/gap/compute in us")
+          f"phase_us={args.phase_us}, spin_yield={args.spin_yield}, cpu={args.cpu}; "
+          "lateness/gap/compute in us")
     others = _other_rt_tasks(args.cpu)
     if others:
         print(f"# warning: other SCHED_FIFO/RR processes may run on cpu{args.cpu}: {', '.join(others)}")
