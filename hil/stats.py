@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from math import frexp
 
 import numpy as np
 
@@ -24,14 +25,16 @@ _SUB = 16  # histogram buckets per octave
 _LOW_EXP = -10  # lowest octave: [2**-10, 2**-9) µs
 _HIGH_EXP = 40  # values >= 2**40 µs (12 days) land in the last bucket
 _NBUCKETS = (_HIGH_EXP - _LOW_EXP) * _SUB + 1  # + bucket 0 for everything below 2**-10
+_LOWEST = 2.0**_LOW_EXP
+_OFFSET = 1 - (1 + _LOW_EXP) * _SUB  # bucket = e * _SUB + int((m - 0.5) * 2 * _SUB) + _OFFSET
 
 
 def _bucket(x: float) -> int:
     """Histogram bucket of ``x`` (µs): 0 below 2**-10, then ``_SUB`` per octave, clamped at the top."""
-    if not x >= 2.0**_LOW_EXP:  # also catches NaN
+    if not x >= _LOWEST:  # also catches NaN
         return 0
-    m, e = math.frexp(x)  # x = m * 2**e, 0.5 <= m < 1, so x is in octave [2**(e-1), 2**e)
-    i = 1 + (e - 1 - _LOW_EXP) * _SUB + int((m - 0.5) * 2 * _SUB)
+    m, e = frexp(x)  # x = m * 2**e, 0.5 <= m < 1, so x is in octave [2**(e-1), 2**e)
+    i = e * _SUB + int((m - 0.5) * (2 * _SUB)) + _OFFSET
     return i if i < _NBUCKETS else _NBUCKETS - 1
 
 
@@ -55,12 +58,12 @@ class LatencyStats:
             raise ValueError(f"capacity must be >= 0, got {capacity}")
         self.capacity = capacity
         self._buf = np.empty(capacity, dtype=np.float64)
-        self._hist = np.zeros(_NBUCKETS, dtype=np.int64)
+        self._hist = [0] * _NBUCKETS  # a list: an item increment costs ~30 ns, a numpy one ~200 ns
         self.reset()
 
     def reset(self) -> None:
         """Forget every sample (the buffers stay allocated)."""
-        self._hist[:] = 0
+        self._hist[:] = [0] * _NBUCKETS
         self._n = 0
         self._max = -math.inf
         self._min = math.inf
@@ -125,7 +128,7 @@ class LatencyStats:
             return tuple(math.nan for _ in qs)
         if self.exact:
             return tuple(float(v) for v in np.percentile(self._buf[: self._n], list(qs)))
-        cum = np.cumsum(self._hist)
+        cum = np.cumsum(np.asarray(self._hist, dtype=np.int64))
         out = []
         for q in qs:
             rank = min(self._n - 1, max(0, math.ceil(q / 100.0 * self._n) - 1))
