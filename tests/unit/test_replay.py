@@ -106,38 +106,62 @@ def frozen_controller(name: str = "smc-smdo", gains_file: Path = GAINS):
 
 
 # ================================================================================================ timed replay
-@pytest.mark.parametrize("speed", [1.0, 2.0])
-def test_replay_timing_on_virtual_bus(tmp_path, fast_gil_switch, speed):
-    """Receive times (the receiver's clock) against the log's timeline divided by the speed.
-
-    A shared CI host stalls the replayer now and then; such a frame is sent late and the schedule slips
-    (no burst). So: the spacing between consecutive arrivals must match the log's; the absolute error,
-    once the slips the replayer counted are taken out, must be small; and the whole span must be the log's
-    span / speed plus exactly those slips.
-    """
-    log = timing_log(tmp_path / "t.log")
-    frames = load_frames(log)
+def _replay_and_receive(frames, speed):
+    """Replay ``frames`` on a fresh virtual bus; returns (stats, deadlines, receive times on the receiver's clock)."""
     chan = vchan()
     rx = Receiver(chan, expect=len(frames))
     dues: list[float] = []
     bus = open_bus(chan)
     st = Replayer(frames, bus, speed=speed, on_sent=lambda i, m, due, t: dues.append(due)).run()
     bus.shutdown()
-    got = rx.join()
+    got = rx.join(linger_s=0.05)
     # every frame, in file order, unchanged
     assert [(m.arbitration_id, bytes(m.data)) for _, m in got] == \
            [(m.arbitration_id, bytes(m.data)) for m in frames]
-    t_rx = [t for t, _ in got]
+    assert st.frames_sent == len(frames) and st.passes == 1
+    return st, dues, [t for t, _ in got]
+
+
+@pytest.mark.parametrize("speed", [1.0, 2.0])
+def test_replay_timing_on_virtual_bus(tmp_path, fast_gil_switch, speed):
+    """Receive times against the log's timeline divided by the speed.
+
+    A shared CI host stalls the replayer now and then; such a frame is sent late, counted, and the schedule
+    slips by its lateness (no burst). So: the spacing between consecutive arrivals must match the log's
+    (median), each frame must arrive close to its deadline (median; the receiver's clock is
+    time.monotonic, the replayer's too), and the deadlines themselves must be the log's timeline / speed
+    shifted only by the slips the replayer counted.
+    """
+    frames = load_frames(timing_log(tmp_path / "t.log"))
+    st, dues, t_rx = _replay_and_receive(frames, speed)
     rel = [(m.timestamp - frames[0].timestamp) / speed for m in frames]
     step_err = [abs((t_rx[i] - t_rx[i - 1]) - (rel[i] - rel[i - 1])) for i in range(1, len(frames))]
     assert statistics.median(step_err) < MEDIAN_TOL_S, f"median spacing error {statistics.median(step_err) * 1e3:.2f} ms"
+    arrival = [t - d for t, d in zip(t_rx, dues)]
+    assert statistics.median(arrival) < MEDIAN_TOL_S, f"median arrival after deadline {statistics.median(arrival) * 1e3:.2f} ms"
+    assert min(arrival) > 0  # never before its deadline
     slip_before = [(dues[i] - dues[0]) - rel[i] for i in range(len(frames))]
-    abs_err = [abs((t_rx[i] - t_rx[0]) - rel[i] - slip_before[i]) for i in range(len(frames))]
-    assert statistics.median(abs_err) < MEDIAN_TOL_S, f"median |error| {statistics.median(abs_err) * 1e3:.2f} ms"
-    assert 0.0 <= slip_before[-1] <= st.slip_s + 1e-9  # the slips are the counted ones
-    rx_span = t_rx[-1] - t_rx[0]
-    assert abs(rx_span - rel[-1] - slip_before[-1]) < 0.003, (rx_span, rel[-1], st.slip_s)
-    assert st.frames_sent == len(frames) and st.passes == 1
+    assert all(b >= a - 1e-9 for a, b in zip(slip_before, slip_before[1:]))  # only ever slips later
+    assert slip_before[-1] <= st.slip_s + 1e-9  # by the lateness it counted, nothing else
+    assert slip_before[-1] >= st.slip_s - (st.error_us.max / 1e6) * 2 - 1e-9
+
+
+def test_speed_two_halves_the_span(tmp_path, fast_gil_switch):
+    """--speed 2 against --speed 1 on the same log, measured by the receiver: the arrival times against the
+    log's timestamps have slope 1/speed (Theil-Sen, robust to the odd late frame) once the counted slips
+    are taken out."""
+    from scipy.stats import theilslopes
+
+    frames = load_frames(timing_log(tmp_path / "t.log", n=100, spacing=0.003))
+    ts = [m.timestamp - frames[0].timestamp for m in frames]
+    slopes = {}
+    for speed in (1.0, 2.0):
+        st, dues, t_rx = _replay_and_receive(frames, speed)
+        slip_before = [(dues[i] - dues[0]) - ts[i] / speed for i in range(len(frames))]
+        y = [t - s for t, s in zip(t_rx, slip_before)]
+        slopes[speed] = theilslopes(y, ts)[0]
+    assert slopes[1.0] == pytest.approx(1.0, rel=0.01)
+    assert slopes[2.0] == pytest.approx(0.5, rel=0.01)
 
 
 def test_cli_replay_prints_timing(tmp_path, capsys, fast_gil_switch):
@@ -150,24 +174,6 @@ def test_cli_replay_prints_timing(tmp_path, capsys, fast_gil_switch):
     out = capsys.readouterr().out
     assert f"{len(frames)} frames sent in 1 pass" in out
     assert "timing error p50/p99/max" in out and "late by more than a cycle" in out
-
-
-def test_speed_two_halves_the_span(tmp_path, fast_gil_switch):
-    """--speed 2 against --speed 1 on the same log, both measured by the receiver."""
-    log = timing_log(tmp_path / "t.log", n=100, spacing=0.003)
-    frames = load_frames(log)
-    spans = {}
-    for speed in (1.0, 2.0):
-        chan = vchan()
-        rx = Receiver(chan, expect=len(frames))
-        bus = open_bus(chan)
-        st = Replayer(frames, bus, speed=speed).run()
-        bus.shutdown()
-        got = rx.join(linger_s=0.05)
-        assert len(got) == len(frames)
-        spans[speed] = (got[-1][0] - got[0][0]) - st.slip_s
-    assert spans[1.0] == pytest.approx(0.297, abs=0.003)
-    assert spans[2.0] == pytest.approx(spans[1.0] / 2, abs=0.003)
 
 
 def test_only_ids_filter(tmp_path, fast_gil_switch, capsys):
