@@ -31,8 +31,8 @@ undoes the gc change; scheduling, affinity and memory locks stay as they are.
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import errno
+import functools
 import gc
 import os
 import signal
@@ -108,12 +108,16 @@ class RtItem:
 
 @dataclass
 class RtReport:
-    """What :func:`apply_rt` got, step by step, plus the resources it holds until :meth:`release`."""
+    """What :func:`apply_rt` got, step by step, plus what it holds until :meth:`release`.
+
+    ``spinner_pid``: the keep-awake child; ``dma_fd``: the open ``/dev/cpu_dma_latency``; ``gc_applied``: the gc
+    change to undo.
+    """
 
     items: tuple[RtItem, ...]
     spinner_pid: int | None = None
     dma_fd: int | None = None
-    gc_mode: str = "default"
+    gc_applied: Literal["freeze", "disable", "default"] = "default"
     released: bool = field(default=False, init=False)
 
     def item(self, name: str) -> RtItem:
@@ -145,9 +149,9 @@ class RtReport:
                 os.close(self.dma_fd)
             except OSError:
                 pass
-        if self.gc_mode == "freeze":
+        if self.gc_applied == "freeze":
             gc.unfreeze()
-        elif self.gc_mode == "disable":
+        elif self.gc_applied == "disable":
             gc.enable()
 
     def __enter__(self) -> RtReport:
@@ -166,10 +170,15 @@ def _reason(err: BaseException) -> str:
     return f"{type(err).__name__}: {err}"
 
 
+@functools.cache
+def _libc() -> ctypes.CDLL:
+    """The C library already loaded in this process (no ``find_library``: it runs ldconfig)."""
+    return ctypes.CDLL(None, use_errno=True)
+
+
 def _libc_call(name: str, *args: int) -> None:
-    """Call a libc function returning -1/errno on failure; raise OSError on failure."""
-    libc = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
-    fn = getattr(libc, name)
+    """Call a libc function that returns 0 or -1 and errno; raise OSError on failure."""
+    fn = getattr(_libc(), name)
     if fn(*[ctypes.c_ulong(a) for a in args]) != 0:
         e = ctypes.get_errno()
         raise OSError(e, os.strerror(e))
@@ -224,7 +233,7 @@ def apply_rt(opts: RtOptions = RtOptions()) -> RtReport:
     items: list[RtItem] = []
     spinner_pid: int | None = None
     dma_fd: int | None = None
-    gc_applied = "default"
+    gc_applied: Literal["freeze", "disable", "default"] = "default"
 
     # Pin first, so the FIFO task and the spinner start on their CPU; report sched before cpu.
     if opts.cpu is None:
@@ -296,4 +305,4 @@ def apply_rt(opts: RtOptions = RtOptions()) -> RtReport:
     else:
         items.append(RtItem("keep_awake", "off", "keep-awake none"))
 
-    return RtReport(tuple(items), spinner_pid=spinner_pid, dma_fd=dma_fd, gc_mode=gc_applied)
+    return RtReport(tuple(items), spinner_pid=spinner_pid, dma_fd=dma_fd, gc_applied=gc_applied)
