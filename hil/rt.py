@@ -5,10 +5,12 @@ such CPU, ...) is recorded in the :class:`RtReport` and never raises:
 
 1. ``cpu``: pin this process to one CPU (``sched_setaffinity``);
 2. ``fifo_priority``: ``SCHED_FIFO`` at that priority (``sched_setscheduler``);
-3. ``mlock``: ``mlockall(MCL_CURRENT)``, then ``mlockall(MCL_FUTURE | MCL_ONFAULT)``: what is mapped now is
-   locked in, later mappings are locked as they are touched. (Plain ``MCL_FUTURE`` prefaults every later
-   mapping in full: measured here, four threads plus ``import numpy`` grew RSS to 137 MB instead of 33 MB.)
-   Where ``MCL_ONFAULT`` is unknown (Linux < 4.4) it falls back to ``MCL_CURRENT | MCL_FUTURE``;
+3. ``mlock``: ``mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT)``: every page is locked once resident, now
+   and later, and is never paged out; memory not yet touched is not faulted in. Without ``MCL_ONFAULT`` the
+   call faults in every mapping, reserved or not: measured here on a process with numpy, scipy, cantools,
+   python-can, two threads and four ``LatencyStats``, RSS went 111 -> 299 MB and the call took 110–780 ms
+   (11 ms with it). The price is a minor fault on the first touch of a page, e.g. every 512 samples of a
+   stats buffer. Where ``MCL_ONFAULT`` is unknown (Linux < 4.4) it falls back to ``MCL_CURRENT | MCL_FUTURE``;
 4. ``timer_slack_ns``: ``prctl(PR_SET_TIMERSLACK)`` (the default 50 µs slack adds ~50 µs to every sleep);
 5. ``dma_latency``: hold ``/dev/cpu_dma_latency`` open at 0 (no deep C-states while the file is open);
 6. ``gc_mode``: ``gc.freeze()`` (start-up objects leave the collector's view) or ``gc.disable()``;
@@ -185,10 +187,9 @@ def _libc_call(name: str, *args: int) -> None:
 
 
 def _mlockall() -> None:
-    """Lock what is mapped now; lock later mappings on first touch (see the module docstring)."""
-    _libc_call("mlockall", MCL_CURRENT)
+    """Lock every page once resident, now and later (see the module docstring)."""
     try:
-        _libc_call("mlockall", MCL_FUTURE | MCL_ONFAULT)
+        _libc_call("mlockall", MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT)
     except OSError as err:
         if err.errno != errno.EINVAL:
             raise

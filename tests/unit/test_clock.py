@@ -212,8 +212,7 @@ def test_apply_rt_all_granted(no_side_effects: list[tuple[object, ...]]) -> None
         assert rep.item("sched").got and rep.refused == ()
     assert ("affinity", 0, {1}) in no_side_effects
     assert ("sched", 0, os.SCHED_FIFO) in no_side_effects
-    assert ("mlockall", rt.MCL_CURRENT) in no_side_effects
-    assert ("mlockall", rt.MCL_FUTURE | rt.MCL_ONFAULT) in no_side_effects
+    assert ("mlockall", rt.MCL_CURRENT | rt.MCL_FUTURE | rt.MCL_ONFAULT) in no_side_effects
     assert ("prctl", rt.PR_SET_TIMERSLACK, 1, 0, 0, 0) in no_side_effects
     assert [c[0] for c in no_side_effects][:2] == ["affinity", "sched"]  # pinned before going FIFO
 
@@ -322,7 +321,7 @@ def test_mlockall_falls_back_without_onfault(monkeypatch: pytest.MonkeyPatch) ->
 
     monkeypatch.setattr(rt, "_libc_call", libc)
     rt._mlockall()
-    assert calls == [rt.MCL_CURRENT, rt.MCL_FUTURE | rt.MCL_ONFAULT, rt.MCL_CURRENT | rt.MCL_FUTURE]
+    assert calls == [rt.MCL_CURRENT | rt.MCL_FUTURE | rt.MCL_ONFAULT, rt.MCL_CURRENT | rt.MCL_FUTURE]
 
 
 def test_monotonic_clock_spin_yield(monkeypatch: pytest.MonkeyPatch) -> None:
