@@ -145,7 +145,8 @@ EVENTS_ENTITY = "/events"
 _SERVE_MEMORY_LIMIT = "64MiB"
 _VIEWER_QUEUE_BATCHES = 32
 _VIEWER_RETRY_S = 3.0
-_VIEWER_PROBE_TIMEOUT_S = 0.25
+_VIEWER_PROBE_TIMEOUT_S = 0.5
+_H2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + b"\x00\x00\x00\x04\x00\x00\x00\x00\x00"  # + empty SETTINGS
 _VIEWER_FLUSH_TIMEOUT_S = 2.0
 _CLOSE_FLUSH_TIMEOUT_S = 10.0
 _YIELD_S = 1e-4  # background thread: pause between Rerun calls so the control loop gets the GIL
@@ -318,16 +319,32 @@ class _ViewerLink(threading.Thread):
         self.join(timeout)
 
     def _reachable(self) -> bool:
-        host = urllib.parse.urlsplit(self.target).hostname or "127.0.0.1"
+        """Something speaking HTTP/2 (gRPC) listens at the target? Never lets rerun connect to anything else.
+
+        A GrpcSink whose server never completes the HTTP/2 handshake (a wrong port that some other service
+        accepts) blocks ``set_sinks`` and, at interpreter exit, rerun's shutdown flush, without end. So for
+        ``rerun+http`` the probe sends the HTTP/2 client preface and wants the server's SETTINGS frame back.
+        """
+        u = urllib.parse.urlsplit(self.target)
         try:
-            with socket.create_connection((host, self.port), timeout=_VIEWER_PROBE_TIMEOUT_S):
-                return True
+            with socket.create_connection((u.hostname or "127.0.0.1", self.port), timeout=_VIEWER_PROBE_TIMEOUT_S) as s:
+                if u.scheme != "rerun+http":
+                    return True  # TLS: a TCP connect is all we can check cheaply
+                s.settimeout(_VIEWER_PROBE_TIMEOUT_S)
+                s.sendall(_H2_PREFACE)
+                head = b""
+                while len(head) < 9:
+                    chunk = s.recv(9 - len(head))
+                    if not chunk:
+                        return False
+                    head += chunk
+                return head[3] == 0x04  # frame type SETTINGS
         except OSError:
             return False
 
     def _open(self) -> None:
         if self.mode == "client" and not self._reachable():
-            self.status = f"unreachable: nothing listens at {self.target}; live data dropped, retrying"
+            self.status = f"unreachable: no gRPC server at {self.target}; live data dropped, retrying"
             return
         stream = rr.RecordingStream(self._app, recording_id=self._rid, send_properties=False)
         stream.set_log_time_enabled(False)

@@ -487,3 +487,34 @@ def test_serve_binds_loopback_only(tmp_path: Path) -> None:
                     if state == "0A" and int(p, 16) == port:  # LISTEN
                         listening.add(addr)
         assert listening == {"0100007F"}  # 127.0.0.1, nothing on 0.0.0.0 or ::
+
+
+BLACKHOLE_CHILD = textwrap.dedent(
+    """
+    import socket, sys, threading, time
+    from pathlib import Path
+    from hil.telemetry import Recorder
+    srv = socket.socket(); srv.bind(("127.0.0.1", 0)); srv.listen(8)  # accepts TCP, never speaks HTTP/2
+    conns = []
+    threading.Thread(target=lambda: [conns.append(srv.accept()) for _ in iter(int, 1)], daemon=True).start()
+    rec = Recorder(signals=["speed/actual_rpm"], recording_id="bh", rrd_path=Path(sys.argv[1]),
+                   connect=f"127.0.0.1:{srv.getsockname()[1]}", flush_period_s=0.05)
+    for k in range(1000):
+        rec.log(k * 1e-3, [float(k)])
+    time.sleep(1.0)
+    print(rec.viewer_status, len(conns) > 0, flush=True)
+    rec.close()
+    """
+)
+
+
+def test_a_port_that_is_not_a_grpc_server_does_not_hang_the_process(tmp_path: Path) -> None:
+    # rerun's GrpcSink would block set_sinks and the exit-time flush forever on such a port
+    path = tmp_path / "bh.rrd"
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    t0 = time.monotonic()
+    out = subprocess.run([sys.executable, "-c", BLACKHOLE_CHILD, str(path)], capture_output=True, text=True,
+                         env=env, timeout=60, check=True).stdout
+    assert time.monotonic() - t0 < 20
+    assert out.startswith("unreachable: no gRPC server") and out.strip().endswith("True"), out
+    np.testing.assert_array_equal(T.read_recording(path)["speed/actual_rpm"][1], np.arange(1000.0))
