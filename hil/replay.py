@@ -23,8 +23,9 @@ Controller re-run (:func:`rerun_controller`, ``hil replay LOG --rerun-controller
 Offline regression: the log's frames are fed, in file order, into a fresh :class:`hil.control.node.CtrlNode`
 exactly as :mod:`hil.daemon.ctrl` handles them live: the controller's own frames (DBC sender ``CTRL``)
 are not seen by it; every other frame goes through an :class:`hil.canbus.codec.RxTracker`; an E2E-OK
-``VCU_SpeedRequest`` sets the reference; ``INV_Feedback`` advances ``k`` by the counter step (on any frame
-with good CRC and DLC) and, when E2E-OK, runs one controller step whose command gets
+``VCU_SpeedRequest`` sets the reference; ``INV_Feedback`` advances the cycle index ``k`` (on any frame with
+good CRC and DLC, by the counter step plus the wraps the clock implies; here the log's timestamps are the
+clock, and ``k`` only labels the report) and, when E2E-OK, runs one controller step whose command gets
 ``CurrentCmd_FbEcho = feedback counter`` and goes through ``codec.clamp`` and the message's encoder (with
 its own alive counter). Each new ``MCU_CurrentCmd`` is compared byte for byte with the logged command that
 answered the same feedback (matched by ``CurrentCmd_FbEcho``, in order); on a difference the decoded
@@ -472,6 +473,7 @@ def rerun_controller(path: Path | str, controller: Any, *, codec: Codec | None =
     state = {"p": 0, "out": 0, "a": 0}  # next logged command, next output position, next index in answers_at
     k = -1
     last_fb_counter: int | None = None
+    last_fb_time: float | None = None
 
     def diverge(lc: _Logged, kk: int | None, signal: str, old: Any, new: Any) -> None:
         res.mismatches += 1
@@ -528,6 +530,17 @@ def rerun_controller(path: Path | str, controller: Any, *, codec: Codec | None =
             state["a"] += 1
         return logged[answers_at[state["a"]]] if state["a"] < len(answers_at) else None
 
+    next_same: dict[int, int] = {}  # feedback frame index -> index of the next feedback with its counter
+    seen: dict[int, int] = {}
+    for j in range(len(frames) - 1, -1, -1):
+        m = frames[j]
+        if not m.is_extended_id and m.arbitration_id == fb_id and len(m.data) >= 1:
+            d = codec.decode(m)
+            if d is not None and d.counter is not None:
+                if d.counter in seen:
+                    next_same[j] = seen[d.counter]
+                seen[d.counter] = j
+
     for j, m in enumerate(frames):
         if not m.is_extended_id and m.arbitration_id in ctrl_ids:
             continue
@@ -539,10 +552,15 @@ def rerun_controller(path: Path | str, controller: Any, *, codec: Codec | None =
             continue
         res.feedback_frames += 1
         ans = next_answer()
-        answered = (ans is not None and d.counter is not None and ans.echo == d.counter and ans.index > j)
+        echo_ok = ans is not None and d.counter is not None and ans.echo == d.counter and ans.index > j
+        accept = _would_accept(tracker, d)
+        # a frame the controller's E2E check rejects is never answered: a later answer with the same echo
+        # belongs to a later feedback with the same counter (mod 16) - unless none comes before it
+        answered = echo_ok and (accept or (ans is not None and ans.index < next_same.get(j, len(frames))))
         if answered:
+            assert ans is not None
             catch_up_faults(ans.pos)
-        elif _would_accept(tracker, d):
+        elif accept:
             if ans is None:  # no later answer in the log at all: it ends before this one's
                 res.trailing_unanswered += 1
                 continue
@@ -554,8 +572,18 @@ def rerun_controller(path: Path | str, controller: Any, *, codec: Codec | None =
             res.answers_lost.append(j)
         # the live controller saw this frame: same k tracking, E2E verdict and command as hil-ctrl
         if d.crc_ok and d.dlc_ok and d.counter is not None:
-            k = 0 if last_fb_counter is None else k + (d.counter - last_fb_counter) % COUNTER_MODULO
+            # hil-ctrl's cycle tracking (CtrlDaemon._track_cycle) on the log's clock: the counter step,
+            # plus whole wraps of 16 when the time since the last feedback says slots were skipped. (k only
+            # labels the record and the report: the commands do not depend on it.)
+            if last_fb_counter is None or last_fb_time is None:
+                k = 0
+            else:
+                step = (d.counter - last_fb_counter) % COUNTER_MODULO
+                elapsed = (m.timestamp - last_fb_time) / cycle_s
+                step += COUNTER_MODULO * max(0, round((elapsed - step) / COUNTER_MODULO))
+                k += step
             last_fb_counter = d.counter
+            last_fb_time = m.timestamp
         _, verdict = tracker.on_frame(m, m.timestamp)
         if verdict is not E2EState.OK:
             res.feedback_rejected += 1

@@ -420,13 +420,15 @@ def test_rerun_json(capsys):
 
 # ----------------------------------------------------------- logs from the real hil-ctrl handler, faults, losses
 def live_log(path: Path, *, fault_before: frozenset[int] = frozenset(), drop_fb: frozenset[int] = frozenset(),
-             drop_answer: frozenset[int] = frozenset(), drop_fault_cmds: bool = False) -> Path:
+             drop_answer: frozenset[int] = frozenset(), drop_fault_cmds: bool = False,
+             not_sent: frozenset[int] = frozenset()) -> Path:
     """A plant-side log made by feeding the golden's plant frames through hil-ctrl's own frame handler
     (CtrlDaemon._handle) and FAULT path (what _supervise does on a feedback timeout), on a fake bus.
 
     fault_before: feedback numbers (0-based) before which the controller times out (FAULT command sent);
     drop_fb: feedback frames the plant logs but the controller never receives;
-    drop_answer: feedback numbers whose answer never reaches the plant (not logged).
+    drop_answer: feedback numbers whose answer never reaches the plant (not logged);
+    not_sent: feedback frames that never exist (the plant skipped the slot: its counter jumps).
     """
     from hil.daemon.common import Say
     from hil.daemon.ctrl import CtrlDaemon, CtrlSettings
@@ -453,6 +455,9 @@ def live_log(path: Path, *, fault_before: frozenset[int] = frozenset(), drop_fb:
     n_fb = 0
     for m in load_frames(GOLDEN):
         if m.arbitration_id not in plant_side:
+            continue
+        if m.arbitration_id == 0x060 and n_fb in not_sent:
+            n_fb += 1
             continue
         out.append(m)
         if m.arbitration_id == 0x060:
@@ -519,6 +524,23 @@ def test_lost_answer_is_computed_and_reported(tmp_path):
     assert res.ok, res.first and res.first.text()
     assert len(res.answers_lost) == 1 and res.answers == 499 and res.matched == 499
     assert "answer(s) missing from the log" in res.summary()
+
+
+def test_rejected_feedback_does_not_take_a_later_answer_with_the_same_counter(tmp_path):
+    """Skipped plant slots make the counter jump: hil-ctrl rejects every frame after a jump (WRONG_SEQUENCE).
+    Here frames at offsets 3, 5, ..., 15, 18 are rejected and 19 is answered; 19's counter equals 3's
+    (mod 16), and no answer lies between them. The answer belongs to 19, not to the rejected 3."""
+    base = 100
+    kept = [0, 3, 5, 7, 9, 11, 13, 15, 18, 19]
+    not_sent = frozenset(base + i for i in range(20) if i not in kept)
+    p = live_log(tmp_path / "skips.log", not_sent=not_sent)
+    codec = Codec()
+    fbs = [m for m in load_frames(p) if m.arbitration_id == 0x060]
+    assert codec.decode(fbs[base + kept.index(3)]).counter == codec.decode(fbs[base + kept.index(19)]).counter
+    res = rerun_controller(p, frozen_controller())
+    assert res.ok, res.first and res.first.text()
+    assert res.feedback_rejected == 8 and res.answers == 500 - len(not_sent) - 8
+    assert not res.feedback_unseen and not res.answers_lost
 
 
 def test_changed_logged_command_is_the_first_divergence(tmp_path):
