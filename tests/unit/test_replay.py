@@ -423,7 +423,8 @@ def live_log(path: Path, *, fault_before: frozenset[int] = frozenset(), drop_fb:
              drop_answer: frozenset[int] = frozenset(), drop_fault_cmds: bool = False,
              not_sent: frozenset[int] = frozenset()) -> Path:
     """A plant-side log made by feeding the golden's plant frames through hil-ctrl's own frame handler
-    (CtrlDaemon._handle) and FAULT path (what _supervise does on a feedback timeout), on a fake bus.
+    (CtrlDaemon._handle) and FAULT path (what _supervise does on a feedback timeout: on_feedback_lost, then
+    _send_status) on a virtual bus; the "plant" end of that bus logs what the controller sends.
 
     fault_before: feedback numbers (0-based) before which the controller times out (FAULT command sent);
     drop_fb: feedback frames the plant logs but the controller never receives;
@@ -434,41 +435,44 @@ def live_log(path: Path, *, fault_before: frozenset[int] = frozenset(), drop_fb:
     from hil.daemon.ctrl import CtrlDaemon, CtrlSettings
 
     codec = Codec()
-    daemon = CtrlDaemon(frozen_controller(), CtrlSettings(bus="virtual:unused"), Say("test", quiet=True))
+    chan = vchan()
+    daemon = CtrlDaemon(frozen_controller(), CtrlSettings(bus=chan), Say("test", quiet=True))
+    daemon._open()
+    plant = open_bus(chan)
     out: list[can.Message] = []
-    skip_next_answer = [False]
 
-    class Bus:
-        def send(self, msg: can.Message, timeout: float | None = None) -> None:
+    def collect(drop_answer_now: bool = False) -> None:
+        while (msg := plant.recv(0.0)) is not None:
             if msg.arbitration_id == 0x050:
                 enable = codec.decode(msg).values["CurrentCmd_Enable"]
-                if skip_next_answer[0] and enable == 1:
-                    skip_next_answer[0] = False
-                    return
-                if drop_fault_cmds and enable == 0:
-                    return
-            out.append(can.Message(timestamp=msg.timestamp, arbitration_id=msg.arbitration_id,
-                                   data=bytes(msg.data), is_extended_id=False, check=False))
+                if (enable == 1 and drop_answer_now) or (enable == 0 and drop_fault_cmds):
+                    continue
+            out.append(msg)
 
-    daemon.bus = Bus()
     plant_side = codec.tx_ids("PLANT", "VCU")
     n_fb = 0
-    for m in load_frames(GOLDEN):
-        if m.arbitration_id not in plant_side:
-            continue
-        if m.arbitration_id == 0x060 and n_fb in not_sent:
-            n_fb += 1
-            continue
-        out.append(m)
-        if m.arbitration_id == 0x060:
-            i, n_fb = n_fb, n_fb + 1
-            if i in fault_before:
-                daemon.node.on_feedback_lost()
-                daemon._send_status()
-            if i in drop_fb:
+    try:
+        for m in load_frames(GOLDEN):
+            if m.arbitration_id not in plant_side:
                 continue
-            skip_next_answer[0] = i in drop_answer
-        daemon._handle(m)
+            if m.arbitration_id == 0x060 and n_fb in not_sent:
+                n_fb += 1
+                continue
+            out.append(m)
+            i = None
+            if m.arbitration_id == 0x060:
+                i, n_fb = n_fb, n_fb + 1
+                if i in fault_before:
+                    daemon.node.on_feedback_lost()
+                    daemon._send_status()
+                    collect()
+                if i in drop_fb:
+                    continue
+            daemon._handle(m)
+            collect(drop_answer_now=i in drop_answer)
+    finally:
+        daemon.bus.shutdown()
+        plant.shutdown()
     with CanLogWriter(path) as w:
         for m in out:
             w.write(m)
