@@ -5,17 +5,18 @@ written against rerun-sdk 0.46.x).
 
 Hot path
 --------
-``Recorder.log(t_s, values)`` copies one row into a preallocated numpy buffer under a lock (about 1-3 µs,
-see ``tools/bench_telemetry.py``). A background thread wakes every ``flush_period_s`` (default 0.5 s), takes the
+``Recorder.log(t_s, values)`` copies one row into a preallocated numpy buffer under a lock (about 1 µs with warm
+caches, 5-9 µs p50 in a loop that sleeps between cycles, see ``tools/bench_telemetry.py``). A background thread wakes every ``flush_period_s`` (default 0.5 s), takes the
 filled part of the buffer (the loop continues in a spare buffer) and sends it with ``send_columns``: one call
 per *entity*, each entity holding several signals (a multi-series ``Scalars``) on the ``sim_time`` timeline.
 If a buffer fills up between two flushes (a loop running faster than real time) the loop switches to a spare
-buffer and wakes the thread; rows are never dropped. The thread yields the GIL between entities.
+buffer and wakes the thread; rows are never dropped. The thread pauses 0.1 ms between Rerun calls so that a
+waiting loop gets the GIL.
 
 Entities
 --------
 Signals are named ``"group/signal"`` (see :data:`GROUPS`). A recorder that logs *all* signals of a group writes
-them as one multi-series entity ``/group`` (one time column for the group: about 8 B per sample on disk); a
+them as one multi-series entity ``/group`` (one time column and one row id per row for the whole group); a
 recorder that logs only some signals of a group writes each of them as its own entity ``/group/signal``, so
 that two processes can split a group between them without overwriting each other. Two recorders must not both
 log a complete group (they would write the same entity twice). Faults and reactions go to ``/events`` as
@@ -51,16 +52,23 @@ Live viewer (``connect``)
 -------------------------
 ``connect="rerun+http://HOST:PORT/proxy"`` (or ``"HOST:PORT"``, or ``"PORT"``) streams to a running viewer or
 ``rerun --serve-grpc`` proxy *in addition to* the file, through a second ``RecordingStream`` owned by its own
-thread, so the file never waits for the viewer. rerun-sdk 0.46 blocks 5 s in ``set_sinks`` and again in
-``disconnect`` and at exit when a ``GrpcSink`` has never reached its server, and buffers everything sent to it
-without bound (rerun-io/rerun#11519). So the viewer thread first probes the address with a short TCP connect
-and only creates the gRPC sink when something listens; while nothing does it drops the live data (the file keeps
-everything) and probes again every few seconds. When a connected viewer goes away the SDK reports the
-connection as severed, the thread drops that stream and goes back to probing. Batches waiting for the viewer
-thread are kept in a bounded queue (oldest dropped). ``connect="serve"`` or ``"serve:PORT"`` instead hosts a gRPC
-server on 127.0.0.1 only (``GrpcServerSink``, memory capped at 64 MiB, oldest data dropped first) that viewers
-connect to with ``rerun --connect rerun+http://127.0.0.1:PORT/proxy``. :attr:`Recorder.viewer_status` says what
-the live link is doing.
+thread, so the file never waits for the viewer. Measured with rerun-sdk 0.46: a ``GrpcSink`` whose server is
+down blocks 5 s in ``set_sinks``, 5 s in ``disconnect`` and 5 s at exit, and buffers everything sent to it
+without bound (rerun-io/rerun#11519); one whose port is held by something that is not a gRPC server blocks
+``set_sinks`` and the exit-time flush *forever*. So the viewer thread first probes the address (TCP connect,
+then the HTTP/2 preface, 0.5 s timeout) and creates the gRPC sink only when a gRPC server answers. While none
+does, live data is dropped (the file keeps everything) and the probe is repeated every 3 s: start the viewer
+whenever, it gets the data from then on. When a connected viewer goes away the SDK reports the connection as
+severed within one flush; the thread drops that stream (immediately, no memory kept) and goes back to probing.
+A viewer that stalls for more than 2 s on a flush is dropped the same way (not measured: how long rerun's
+``disconnect`` then waits; it only delays the viewer thread, and close() waits for that thread at most 3 s).
+Batches waiting for the viewer thread sit in a bounded queue (32 batches, oldest dropped). So an unreachable
+viewer costs one probe every 3 s and nothing else: no blocking, no memory growth, close() as fast as without.
+
+``connect="serve"`` or ``"serve:PORT"`` instead hosts a gRPC server on 127.0.0.1 only (``GrpcServerSink``,
+memory capped at 64 MiB, oldest data dropped first) that viewers connect to with
+``rerun --connect rerun+http://127.0.0.1:PORT/proxy``. :attr:`Recorder.viewer_status` says what the live link
+is doing.
 """
 
 from __future__ import annotations

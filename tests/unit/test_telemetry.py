@@ -342,34 +342,31 @@ def test_unreachable_viewer_neither_blocks_nor_loses_the_file(tmp_path: Path) ->
     np.testing.assert_array_equal(T.read_recording(path)["speed/actual_rpm"][1], np.arange(2000.0))
 
 
-def test_live_stream_reaches_a_grpc_proxy_and_survives_its_death(tmp_path: Path) -> None:
+def test_live_stream_reaches_a_late_grpc_proxy_and_survives_its_death(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.setattr(T, "_VIEWER_RETRY_S", 0.2)
     port = free_port()
     live = tmp_path / "live.rrd"
-    proxy = subprocess.Popen(
-        [T.rerun_cli(), "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port), "--save", str(live)],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        start_new_session=True,
-    )
+    path = tmp_path / "f.rrd"
+    rec = T.Recorder(signals=["torque/electromagnetic_nm", "torque/load_nm"], recording_id="live",
+                     rrd_path=path, connect=f"rerun+http://127.0.0.1:{port}/proxy", flush_period_s=0.05)
+    proxy = None
     try:
-        deadline = time.monotonic() + 10
-        while True:
-            try:
-                socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
-                break
-            except OSError:
-                assert time.monotonic() < deadline, "rerun --serve-grpc did not start"
-                time.sleep(0.05)
-        path = tmp_path / "f.rrd"
-        rec = T.Recorder(signals=["torque/electromagnetic_nm", "torque/load_nm"], recording_id="live",
-                         rrd_path=path, connect=f"rerun+http://127.0.0.1:{port}/proxy", flush_period_s=0.05)
         with rec:
+            rec.log(0.0, [-1.0, 1.0])  # before the viewer exists: file only
+            time.sleep(0.3)
+            assert rec.viewer_status.startswith("unreachable"), rec.viewer_status
+            proxy = subprocess.Popen(  # the viewer side starts late
+                [T.rerun_cli(), "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port), "--save", str(live)],
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+            )
+            deadline = time.monotonic() + 15
+            while not (rec.viewer_status or "").startswith("connected"):
+                assert time.monotonic() < deadline, rec.viewer_status
+                time.sleep(0.05)
             for k in range(500):
                 rec.log(k * 1e-3, [float(k), -float(k)])
             deadline = time.monotonic() + 10
-            while not live.exists() or live.stat().st_size < 2000 or not (rec.viewer_status or "").startswith(
-                "connected"
-            ):
+            while not live.exists() or live.stat().st_size < 2000:
                 assert time.monotonic() < deadline, rec.viewer_status
                 time.sleep(0.05)
             time.sleep(0.3)
@@ -385,11 +382,12 @@ def test_live_stream_reaches_a_grpc_proxy_and_survives_its_death(tmp_path: Path)
                 time.sleep(0.05)
             assert rec.viewer_status.startswith(("lost", "unreachable")), rec.viewer_status
         # the file has everything, the proxy's copy the rows sent while it was up
-        np.testing.assert_array_equal(T.read_recording(path)["torque/load_nm"][1], -np.arange(1000.0))
+        got = T.read_recording(path)["torque/load_nm"][1]
+        np.testing.assert_array_equal(got, np.concatenate([[1.0], -np.arange(1000.0)]))
         seen = T.read_recording(live)["torque/electromagnetic_nm"][1]
         np.testing.assert_array_equal(seen[:500], np.arange(500.0))
     finally:
-        if proxy.poll() is None:
+        if proxy is not None and proxy.poll() is None:
             os.killpg(proxy.pid, signal.SIGKILL)
             proxy.wait()
 
