@@ -111,7 +111,7 @@ class CtrlDaemon:
             return
         self.fb_frames += 1
         if decoded.crc_ok and decoded.dlc_ok and decoded.counter is not None:
-            self._track_cycle(decoded.counter, time.monotonic())
+            self._track_cycle(decoded.counter, msg.timestamp or time.time())  # arrival, not handling, time
         if state is not E2EState.OK:
             self.e2e_errors += 1
             return
