@@ -22,6 +22,10 @@ The plant's side is PLANT and VCU: hil-plant also plays the VCU (VCU_SpeedReques
 """
 
 
+#: SCHED_FIFO priority of `hil replay --rt`: below the daemons' (50), so the device under test goes first
+RT_PRIORITY = 40
+
+
 def add_replay_parser(sub: Any) -> argparse.ArgumentParser:
     from hil.cli.common import add_plant_args
 
@@ -43,6 +47,10 @@ def add_replay_parser(sub: Any) -> argparse.ArgumentParser:
     timed.add_argument("--loop", action="store_true", help="repeat the log (forever unless --count)")
     timed.add_argument("--count", type=int, default=None, metavar="N",
                        help="number of passes (default 1; with --loop and no --count: until SIGINT)")
+    timed.add_argument("--rt", action="store_true",
+                       help="real-time set-up for the sender (SCHED_FIFO 40, below the daemons' 50; mlockall; "
+                            "1 ns timer slack; gc frozen): on a loaded host p99 timing error ~0.1-0.2 ms "
+                            "instead of several ms")
     which = timed.add_mutually_exclusive_group()
     which.add_argument("--only", metavar="IDS",
                        help="only these IDs, comma-separated: 0x60,0x100 (or message names: INV_Feedback)")
@@ -136,10 +144,23 @@ def _timed(args: argparse.Namespace) -> int:
     if not args.json:
         _say(f"{args.log} -> {args.bus}: {len(chosen)} of {len(frames)} frames ({what}), "
              f"{replayer.span_s:.3f} s per pass at speed {args.speed:g}, {times}")
+    rt_report = None
+    undo = None
     try:
+        if args.rt:
+            from hil.rt import RtOptions, apply_rt
+
+            undo = _sched_state()
+            rt_report = apply_rt(RtOptions(fifo_priority=RT_PRIORITY, cpu=None, keep_awake="none"))
+            if not args.json:
+                _say(rt_report.summary())
         with stop_signals():
             stats = replayer.run()
     finally:
+        if rt_report is not None:
+            rt_report.release()
+        if undo is not None:
+            undo()
         replayer.bus.shutdown()
     if args.json:
         print_json({"log": str(args.log), "bus": args.bus, "selected": len(chosen), **stats.to_dict()})
@@ -148,6 +169,29 @@ def _timed(args: argparse.Namespace) -> int:
     if stats.stopped_by and passes is not None:
         return EXIT_INTERRUPTED
     return EXIT_OK
+
+
+def _sched_state() -> Any:
+    """What `--rt` changes that RtReport.release() leaves (policy, affinity, memory lock): a function that
+    puts it back, so that an in-process caller (tests) is not left SCHED_FIFO."""
+    import ctypes
+    import os
+
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    cpus = os.sched_getaffinity(0)
+
+    def undo() -> None:
+        try:
+            os.sched_setscheduler(0, policy, param)
+            os.sched_setaffinity(0, cpus)
+        except OSError:
+            pass
+        try:
+            ctypes.CDLL("libc.so.6", use_errno=True).munlockall()
+        except OSError:
+            pass
+
+    return undo
 
 
 def _rerun(args: argparse.Namespace) -> int:

@@ -207,6 +207,15 @@ def test_sender_filter_plant_side_of_golden(fast_gil_switch, capsys):
     assert ids <= plant_side and {0x060, 0x100} <= ids  # feedback and the VCU's speed request
 
 
+def test_rt_option_reports_and_releases(capsys):
+    """--rt applies the real-time set-up (steps the host refuses are reported, not fatal) and undoes it."""
+    before = os.sched_getscheduler(0)
+    assert main(["replay", str(GOLDEN), "--bus", vchan(), "--rt", "--speed", "8"]) == 0
+    err = capsys.readouterr().err
+    assert "rt: " in err and "SCHED_FIFO 40" in err
+    assert os.sched_getscheduler(0) == before
+
+
 def test_sender_plant_alone_notes_the_vcu(capsys):
     assert main(["replay", str(GOLDEN), "--bus", vchan(), "--sender", "PLANT", "--speed", "8"]) == 0
     err = capsys.readouterr().err
