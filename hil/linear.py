@@ -155,6 +155,8 @@ def _exact_current_loop(cfg: PlantConfig) -> tuple[np.ndarray, np.ndarray, np.nd
 # ---------------------------------------------------------------------------------------- controllers
 def pi_ss(kp: float, ki: float, ts: float) -> DiscreteSS:
     """PI (inputs [w, iq], output iq*): u = kp*e + I, I += ki*ts*e, e = -w."""
+    if ki == 0.0:  # a P controller: no integrator state (it would be an unreachable pole at z = 1)
+        return DiscreteSS(np.zeros((0, 0)), np.zeros((0, 2)), np.zeros((1, 0)), np.array([[-kp, 0.0]]), ts)
     return DiscreteSS(np.array([[1.0]]), np.array([[-ki * ts, 0.0]]), np.array([[1.0]]),
                       np.array([[-kp, 0.0]]), ts)
 
@@ -170,6 +172,9 @@ def smc_ss(c: float, k1: float, g_sw: float, a0: float, ts: float,
     kp_e = (c + k1) / a0 + g_sw
     ks = c * (k1 / a0 + g_sw)
     if omega_o is None:
+        if ks == 0.0:  # c = 0: a pure P controller, no state
+            return DiscreteSS(np.zeros((0, 0)), np.zeros((0, 2)), np.zeros((1, 0)),
+                              np.array([[-kp_e, 0.0]]), ts)
         return DiscreteSS(np.array([[1.0]]), np.array([[-ts, 0.0]]), np.array([[ks]]),
                           np.array([[-kp_e, 0.0]]), ts)
     wo = omega_o
@@ -185,6 +190,9 @@ def smc_ss(c: float, k1: float, g_sw: float, a0: float, ts: float,
     # u = -kp_e*w + ks*sigma + (d_hat - ts*wo^2*(w - w_hat))/a0
     cm = np.array([[ks, ts * wo * wo / a0, 1.0 / a0]])
     d = np.array([[-kp_e - ts * wo * wo / a0, 0.0]])
+    if ks == 0.0:
+        # c = 0: sigma does not reach the output; drop it (else an unobservable pole sits at z = 1)
+        a, b, cm = a[1:, 1:], b[1:], cm[:, 1:]
     return DiscreteSS(a, b, cm, d, ts)
 
 

@@ -126,11 +126,13 @@ PAPER_TABLE2_FILE = "paper_table2.yaml"
 FIGURE_SIGNALS = ("t", "speed", "speed_ref", "iq", "iq_ref", "d_hat", "d_true", "sliding", "load_torque")
 #: extra rows beyond Table 2: the parameter-variation run (paper Fig. 4)
 ROBUSTNESS_ROWS = (
+    ("iq_ripple_a", "paper-speed-step", "iq ripple (peak-to-peak, no-load steady state at 3000 rpm)", "A"),
     ("speed_drop_rpm", "paper-param-variation", "Speed drop, 40 N*m step on the drifted machine", "rpm"),
     ("recovery_time_s", "paper-param-variation", "Recovery, drifted machine", "s"),
     ("estimation_error_nm", "paper-param-variation", "Disturbance estimation error, drifted machine",
      "N*m"),
 )
+IQ_ZOOM_S = (0.60, 0.65)  # no-load steady state at 3000 rpm in paper-current: where sign() chatters
 FIGURES = (  # file, scenario, title, kind
     ("fig2_speed_step.png", "paper-speed-step", "Fig. 2 - speed step 0 -> 3000 rpm", "speed"),
     ("fig3_load_step.png", "paper-load-step", "Fig. 3 - 40 N*m load step at 3000 rpm", "speed_zoom"),
@@ -301,9 +303,9 @@ def _figures(out_dir: Path, runs: dict, sets: tuple[str, ...], controllers: tupl
         ctrls = [c for c in controllers if kind != "disturbance" or c == "smc-smdo"]
         if not ctrls:
             continue
-        rows = 2 if kind == "iq" else 1
+        rows = 2 if kind in ("iq", "disturbance") else 1
         fig, axes = plt.subplots(rows, len(sets), figsize=(6.2 * len(sets), 3.6 * rows), squeeze=False,
-                                 sharey="row")
+                                 sharey="row" if kind in ("iq", "disturbance") else False)
         for col, set_name in enumerate(sets):
             ax = axes[0][col]
             for ctrl in ctrls:
@@ -318,12 +320,13 @@ def _figures(out_dir: Path, runs: dict, sets: tuple[str, ...], controllers: tupl
                 elif kind == "iq":
                     ax.plot(t, s["iq"], color=CTRL_COLOR[ctrl], lw=0.9, label=lab)
                     zoom = axes[1][col]
-                    sel = t >= t[-1] - 0.05
+                    sel = (t >= IQ_ZOOM_S[0]) & (t < IQ_ZOOM_S[1])
                     zoom.plot(t[sel], s["iq"][sel], color=CTRL_COLOR[ctrl], lw=0.9, label=lab)
                 elif kind == "disturbance":
-                    ax.plot(t, s["d_true"], color="k", lw=1.2, label="true (load + friction)")
-                    ax.plot(t, s["d_hat"], color=CTRL_COLOR[ctrl], lw=1.1, ls="--",
-                            label=f"{lab} estimate J0*d_hat")
+                    for a_, sel in ((ax, slice(None)), (axes[1][col], (t >= 0.98) & (t < 1.08))):
+                        a_.plot(t[sel], s["d_true"][sel], color="k", lw=1.2, label="true (load + friction)")
+                        a_.plot(t[sel], s["d_hat"][sel], color=CTRL_COLOR[ctrl], lw=1.1, ls="--",
+                                label=f"{lab} estimate J0*d_hat")
             first = next((runs[(set_name, scen, c)][1] for c in ctrls if (set_name, scen, c) in runs), None)
             if first is not None and kind.startswith("speed"):
                 ax.plot(first["t"], first["speed_ref"], color="k", lw=0.8, ls=":", label="reference")
@@ -340,11 +343,14 @@ def _figures(out_dir: Path, runs: dict, sets: tuple[str, ...], controllers: tupl
                     ax.set_ylim(lo - 0.1 * (ref - lo) - 2, ref + 0.4 * (ref - lo) + 2)
             elif kind == "iq":
                 ax.set_ylabel("iq [A]")
-                axes[1][col].set_ylabel("iq [A], last 50 ms")
+                axes[1][col].set_ylabel(f"iq [A], {IQ_ZOOM_S[0]:g}-{IQ_ZOOM_S[1]:g} s (no load)")
                 axes[1][col].set_xlabel("time [s]")
                 axes[1][col].grid(alpha=0.3)
             else:
                 ax.set_ylabel("torque [N*m]")
+                axes[1][col].set_ylabel("torque [N*m], around the step")
+                axes[1][col].set_xlabel("time [s]")
+                axes[1][col].grid(alpha=0.3)
             ax.set_title(f"{SET_LABEL[set_name]} gains")
             ax.grid(alpha=0.3)
             if rows == 1:
@@ -382,6 +388,8 @@ def _show(runs: dict, set_name: str, scen: str, ctrl: str, metric: str, unit: st
     v = run[0].get(metric)
     if v is None and metric == "recovery_time_s" and run[0].get("speed_drop_rpm") is not None:
         return "not within window"
+    if metric == "recovery_time_s" and v == 0.0:
+        return "0 (inside band)"
     if v is None and metric.startswith("estimation") and ctrl != "smc-smdo":
         return "n/a"
     return _fmt(v, unit)
@@ -508,7 +516,8 @@ def _markdown(runs: dict, scens: list[str], ctrls: tuple[str, ...], gains: dict,
         cells = [_show(runs, s, sc, c, m, unit) for c in ctrls for s in SETS]
         add(f"| {label} [{unit}] | `{sc}` | " + " | ".join(cells) + " |")
     add(f"\nRecovery = back within ±{RECOVERY_BAND_RPM:g} rpm of the reference and staying there; "
-        "“not within window” = it never settled before the next event or the end of the run. "
+        "“not within window” = it never settled before the next event or the end of the run; "
+        "“0 (inside band)” = the speed never left the band. "
         "Definitions: `hil/metrics.py`.\n")
 
     # ---------------------------------------------------------------- (c) figures
@@ -529,20 +538,21 @@ def _markdown(runs: dict, scens: list[str], ctrls: tuple[str, ...], gains: dict,
         "back the measured iq). For SMC-SMDO the Ms broken at the measured speed (iq path closed) is "
         "given too. SMC (sign): sign() has no linearisation — the numbers are its linear part "
         "(k3 dropped).\n")
-    add("| controller | " + " | ".join(f"{SET_LABEL[s]}: Ms | GM | PM [°] | ωc [rad/s]" for s in SETS) + " |")
-    add("|---|" + "---:|---:|---:|---:|" * len(SETS))
+    add("| controller | " + " | ".join(f"{SET_LABEL[s]}: Ms input | Ms speed | GM | PM [°] | ωc [rad/s]"
+                                      for s in SETS) + " |")
+    add("|---|" + "---:|---:|---:|---:|---:|" * len(SETS))
     for c in ctrls:
         cells = []
         for s in SETS:
             mg = margins[s][c]
-            ms_txt = "unstable" if not mg["stable"] else f"{mg['ms']:.3f}"
-            if c == "smc-smdo" and mg["ms_speed_break"] is not None:
-                ms_txt += f" (speed: {mg['ms_speed_break']:.3f})"
-            cells += [ms_txt, _fmt(mg["gain_margin"]), _fmt(mg["phase_margin_deg"]),
-                      _fmt(mg["crossover_rad_s"])]
+            if not mg["stable"]:
+                cells += ["unstable", "unstable", "—", "—", "—"]
+                continue
+            cells += [f"{mg['ms']:.3f}", f"{mg['ms_speed_break']:.3f}", _fmt(mg["gain_margin"]),
+                      _fmt(mg["phase_margin_deg"]), _fmt(mg["crossover_rad_s"])]
         add(f"| {CTRL_LABEL[c]}{' (linear part)' if c == 'smc-sign' else ''} | " + " | ".join(cells) + " |")
-    add("")
-
+    add("\nThe fair set bounds the larger of the two (Ms input, Ms speed) by 1.6 (`hil.linear.worst_ms`); "
+        "the paper-style set is not bounded. GM, PM and the crossover ωc are of the input-broken loop.\n")
     # ---------------------------------------------------------------- (f) envelope
     env = f["envelope_rise_time_s"]
     sc_speed = load_scenario(speed_step) if speed_step in scens else None
@@ -669,12 +679,15 @@ def _differences(runs: dict, scens: list[str], ctrls: tuple[str, ...], gains: di
         if None not in (dpf, dsf):
             best_other = {c: _metric(runs, "fair", ls, c, "speed_drop_rpm") for c in ctrls}
             txt += (f"Under equal robustness (every loop Ms ≤ 1.6) the PI drops {dpf:.1f} rpm and "
-                    f"SMC–SMDO {dsf:.1f} rpm ({dpf - dsf:+.1f} rpm, {100 * (dpf - dsf) / dpf:.0f} % of the "
-                    f"PI's drop); recovery {_fmt(rpf, 's')} s vs {_fmt(rsf, 's')} s. All fair drops: "
+                    f"SMC–SMDO {dsf:.1f} rpm ({dpf - dsf:.1f} rpm or {100 * (dpf - dsf) / dpf:.0f} % less); "
+                    f"recovery {_fmt(rpf, 's')} s vs {_fmt(rsf, 's')} s. All fair drops: "
                     + ", ".join(f"{CTRL_LABEL[c]} {v:.1f} rpm" for c, v in best_other.items() if v is not None)
-                    + ". The gap that remains comes from the observer's extra degree of freedom (a "
-                    "disturbance-observer loop is a higher-order controller), not from sliding-mode "
-                    "switching: inside its boundary layer SMC (sat) is a PI, and it lands where the PI does.")
+                    + f". The gap is two orders of magnitude smaller than the paper-style one. What is left "
+                    "comes from the observer's extra degree of freedom (with the measured iq it is a "
+                    "higher-order controller; the fair search drives its surface integral down to c = "
+                    f"{gains['fair'].smc_smdo.c:.3g} 1/s, so the integral action is the observer's), not from "
+                    "sliding-mode switching: inside its boundary layer SMC (sat) is a PI, and it lands where "
+                    "the PI does.")
         add(txt)
     # the sign trap
     if "smc-sign" in ctrls and "paper-load-step" in scens:
@@ -695,6 +708,9 @@ def _differences(runs: dict, scens: list[str], ctrls: tuple[str, ...], gains: di
             "at its limit and the integral surface s = e + c∫e does not return to zero: no sliding, no "
             "chattering under load, the linear part carries the load (" + "; ".join(parts) + "). At no load "
             "(speed-step run) the sign term does switch; its iq ripple there is in the appendix.")
+    drift = _drift_note(runs, scens, ctrls, f)
+    if drift:
+        add(drift)
     add("- **The observer.** The paper's observer (27) has no update law for d̂; ours is "
         "d̂' = −l2·sat(eω/φ0), ω̂' = a0·iq − d̂ + l1·sat(eω/φ0), with the compensation +d̂/a0 "
         "(the paper's −kd·d̂ with kd = −1/a0).")
@@ -702,6 +718,33 @@ def _differences(runs: dict, scens: list[str], ctrls: tuple[str, ...], gains: di
         "a floor on the iq ripple of high-gain loops; the paper's simulation has none.")
     add("")
     return "\n".join(L)
+
+
+def _drift_note(runs: dict, scens: list[str], ctrls: tuple[str, ...], f: dict) -> str:
+    """Why the SMDO's estimate differs from load + friction on the drifted machine (computed)."""
+    from hil.config import load_scenario
+
+    sc_name = "paper-param-variation"
+    if sc_name not in scens or "smc-smdo" not in ctrls:
+        return ""
+    sc = load_scenario(sc_name)
+    flux = next((e.flux_wb for e in sc.params if e.flux_wb is not None), None)
+    if flux is None or not sc.load_torque:
+        return ""
+    from hil.config import load_plant_config
+
+    flux0 = load_plant_config().motor.flux_wb
+    w = sc.speed_ref[-1].rpm * RAD_S_PER_RPM
+    d_true = sc.load_torque[-1].nm + f["friction_nms_per_rad"] * w
+    expected = (flux0 / flux - 1.0) * d_true
+    got = [_metric(runs, s, sc_name, "smc-smdo", "estimation_error_nm") for s in SETS]
+    got_txt = ", ".join(f"{SET_LABEL[s]} {_fmt(v)} N·m" for s, v in zip(SETS, got))
+    return (f"- **Disturbance estimate on the drifted machine.** The SMDO estimates the *lumped* "
+            f"disturbance of its nominal model, J0·(a0·iq − ω̇); with the flux at {flux:g} Wb instead of "
+            f"{flux0:g} Wb the machine makes {flux / flux0:.0%} of the torque the model assumes, so in steady "
+            f"state the estimate exceeds load + friction ({d_true:.1f} N·m) by (λ0/λ − 1)·{d_true:.1f} = "
+            f"{expected:.2f} N·m. Measured: {got_txt}. That is the observer doing its job (the speed "
+            "still holds); it is not an estimation fault.")
 
 
 def _q_note() -> str:

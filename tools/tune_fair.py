@@ -12,7 +12,7 @@ frame quantisation as the daemons). Extras every candidate must meet:
 - the rise time on `paper-speed-step` stays within 5 % of the torque-envelope limit (hard);
 - the overshoot on `paper-speed-step` is <= 5 % (hard when some candidate meets it, else minimised);
 - no limit cycle: peak-to-peak iq over the last 0.2 s of `paper-load-step` <= 2 A;
-- settled before the load step: mean |speed error| over the 0.2 s before it <= 1 rpm (else the "drop"
+- settled before the load step: mean |speed error| over the 0.2 s before it <= 0.25 rpm, two steps of the speed frame (else the "drop"
   measures a transient that has not died out, and can even come out negative).
 
 Search, per controller: the linear loop depends on two or three numbers, so the tool walks a grid of the
@@ -67,7 +67,7 @@ OVERSHOOT_MAX_PCT = 5.0
 RISE_TOL = 0.05
 RIPPLE_MAX_A = 2.0
 DROP_TIE = 0.01  # drops within 1 % of the best are a tie
-SETTLED_RPM = 1.0  # the speed step must have settled before the load step (mean |error| over 0.2 s)
+SETTLED_RPM = 0.25  # settled before the load step: mean |error| over 0.2 s <= 2 LSB of the speed frame
 PAPER_PI_DROP_RPM = 185.0
 PAPER_PI_RECOVERY_S = 0.31
 
@@ -219,7 +219,10 @@ class Tuner:
             done.add(shape)
             if isinstance(shape, tuple):
                 c, wo = shape
-                grid = [(cc, ww) for cc in np.geomspace(c / 1.5, c * 1.5, 5)
+                cs = list(np.geomspace(c / 1.5, c * 1.5, 5)) if c > 0 else [0.0, 0.25, 0.5]
+                if 0 < c <= 1.0:
+                    cs = [0.0, *cs]  # a tiny surface integral: try none at all
+                grid = [(float(cc), float(ww)) for cc in cs
                         for ww in np.geomspace(wo / 1.4, wo * 1.4, 5) if (cc, ww) != shape]
             else:
                 grid = [x for x in np.geomspace(shape / 1.5, shape * 1.5, 7) if x != shape]
@@ -252,7 +255,9 @@ class Tuner:
             return make
 
         if name == "smc-smdo":
-            shapes = [(c, wo) for c in np.geomspace(0.5, 200, 8) for wo in np.geomspace(50, 800, 6)]
+            # c = 0 included: the observer alone can provide the integral action
+            shapes = [(float(c), float(wo)) for c in [0.0, *np.geomspace(0.5, 200, 8)]
+                      for wo in np.geomspace(50, 800, 6)]
         else:
             shapes = list(np.geomspace(2, 300, 10))
         res = self.scan(name, shapes, family, 1e-3, 1e3)

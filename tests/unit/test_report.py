@@ -1,0 +1,111 @@
+"""hil.report: the torque envelope against analytic cases, the paper table, and a reduced report."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from hil.config import load_plant_config
+from hil.report import (RAD_S_PER_RPM, corner_speed_rpm, envelope_rise_time_s, envelope_time_s,
+                        load_paper_table2, max_iq_a, max_torque_nm, vdc_needed_v, write_report)
+
+
+# -------------------------------------------------------------------------------------- envelope
+def test_constant_torque_no_friction_is_j_dw_over_t():
+    j, t_const, w0, w1 = 0.1, 200.0, 10.0, 250.0
+    assert envelope_time_s(j, 0.0, lambda w: t_const, w0, w1) == pytest.approx(j * (w1 - w0) / t_const,
+                                                                               rel=1e-10)
+
+
+def test_constant_torque_with_friction_is_the_log_law():
+    j, b, t_const, w0, w1 = 0.1, 0.05, 100.0, 0.0, 1500.0
+    expected = j / b * math.log((t_const - b * w0) / (t_const - b * w1))
+    assert envelope_time_s(j, b, lambda w: t_const, w0, w1) == pytest.approx(expected, rel=1e-9)
+
+
+def test_unreachable_speed_is_infinite():
+    assert envelope_time_s(0.1, 1.0, lambda w: 10.0, 0.0, 20.0) == math.inf
+
+
+def test_envelope_matches_an_independent_ode_integration():
+    from scipy.integrate import solve_ivp
+
+    cfg = load_plant_config()
+    j, b = cfg.mechanics.inertia_kgm2, cfg.mechanics.friction_nms_per_rad
+    w_t = 3000.0 * RAD_S_PER_RPM
+
+    def rhs(_t, y):
+        return [(max_torque_nm(y[0], cfg) - b * y[0]) / j]
+
+    def hit(level):
+        ev = lambda _t, y: y[0] - level * w_t  # noqa: E731
+        ev.terminal = True
+        return ev
+
+    s10 = solve_ivp(rhs, (0, 5), [0.0], events=hit(0.1), rtol=1e-10, atol=1e-10, max_step=1e-3)
+    s90 = solve_ivp(rhs, (0, 5), [0.0], events=hit(0.9), rtol=1e-10, atol=1e-10, max_step=1e-3)
+    rise_ode = s90.t_events[0][0] - s10.t_events[0][0]
+    assert envelope_rise_time_s(cfg, 3000.0) == pytest.approx(rise_ode, rel=1e-5)
+
+
+def test_torque_envelope_facts_for_the_default_drive():
+    cfg = load_plant_config()
+    m, inv = cfg.motor, cfg.inverter
+    assert max_iq_a(0.0, cfg) == inv.i_max_a
+    corner = corner_speed_rpm(cfg)
+    assert 1000.0 < corner < 1150.0  # DESIGN.md: "~1070 rpm"
+    # at the corner speed the steady voltage at I_max sits exactly on the circle
+    we = m.pole_pairs * corner * RAD_S_PER_RPM
+    i = inv.i_max_a
+    assert math.hypot(we * m.lq_h * i, m.rs_ohm * i + we * m.flux_wb) == pytest.approx(inv.v_max, rel=1e-9)
+    assert max_iq_a(corner * RAD_S_PER_RPM * 0.99, cfg) == i
+    assert max_iq_a(corner * RAD_S_PER_RPM * 1.01, cfg) < i
+    # above the no-load speed no torque
+    assert max_torque_nm(inv.v_max / (m.pole_pairs * m.flux_wb) * 1.01, cfg) == 0.0
+    # Table 1's rated point needs ~1390 V at id = 0 (DESIGN.md)
+    assert vdc_needed_v(150.0, 3000.0, cfg) == pytest.approx(1390.0, abs=5.0)
+
+
+# --------------------------------------------------------------------------------- paper table
+def test_paper_table_holds_only_the_known_values():
+    rows = load_paper_table2()
+    known = {(r["metric"], c): v for r in rows for c, v in r["paper"].items() if v is not None}
+    assert known == {("rise_time_s", "smc-smdo"): 0.21, ("speed_drop_rpm", "pi"): 185,
+                     ("recovery_time_s", "pi"): 0.31}
+
+
+# ------------------------------------------------------------------------------------ reduced run
+@pytest.mark.timeout(120)
+def test_reduced_report_has_both_tables_and_its_figures(tmp_path):
+    path = write_report(tmp_path, progress=False, scenarios=["paper-speed-step", "paper-load-step"],
+                        controllers=["pi", "smc-smdo"], workers=1)
+    assert path == tmp_path / "report.md"
+    md = path.read_text(encoding="utf-8")
+    assert "## 1. The paper's Table 2, reproduced" in md
+    assert "## 2. All four controllers, all metrics" in md
+    assert "PI: paper-style" in md and "PI: fair" in md and "SMC–SMDO: paper |" in md
+    assert "## 6. Where our numbers differ from the paper" in md
+    # the paper's known PI drop sits next to ours; unknown paper values show as a dash
+    row = next(line for line in md.splitlines() if line.startswith("| Speed drop, 40 N*m load step"))
+    cells = [c.strip() for c in row.split("|")[1:-1]]
+    assert cells[2] == "185.0" and cells[5] == "—"
+    for fig in ("fig2_speed_step.png", "fig3_load_step.png"):
+        assert (tmp_path / fig).stat().st_size > 10_000
+        assert f"]({fig})" in md
+    assert not (tmp_path / "fig6_disturbance.png").exists()  # its scenario was not run
+    data = json.loads((tmp_path / "report.json").read_text(encoding="utf-8"))
+    for s in ("paper", "fair"):
+        m = data["metrics"][s]["paper-load-step"]["pi"]
+        assert m["speed_drop_rpm"] > 0
+        assert set(data["loops"][s]) == {"pi", "smc-smdo"}
+    assert data["physics"]["envelope_rise_time_s"] == pytest.approx(
+        envelope_rise_time_s(load_plant_config(), 3000.0))
+    # the rise times are never faster than the envelope allows
+    for s in ("paper", "fair"):
+        for c in ("pi", "smc-smdo"):
+            rise = data["metrics"][s]["paper-speed-step"][c]["rise_time_s"]
+            assert rise >= data["physics"]["envelope_rise_time_s"] - 2e-3
+    assert np.isfinite(data["timing"]["total_s"])
