@@ -201,12 +201,33 @@ class MetricWindows(_Frozen):
     steady_window_s: float = Field(0.2, gt=0)
 
 
+BUS_FAULTS = ("drop", "delay", "corrupt-crc", "corrupt-payload", "repeat-counter", "skip-counter", "silence")
+SENSOR_FAULTS = ("speed-offset", "speed-noise", "speed-stuck")
+
+
 class FaultEvent(_Frozen):
+    """A timed fault. Bus faults act on the frames the ``node`` sends (``plant`` or ``ctrl``), optionally only
+    ``message``; sensor faults act on the plant's speed sensor. See README "Faults"."""
+
     t: float = Field(ge=0)
-    kind: str
-    duration_s: float = Field(0.0, ge=0)
-    target: str | None = None
-    value: float | None = None
+    kind: Literal["drop", "delay", "corrupt-crc", "corrupt-payload", "repeat-counter", "skip-counter",
+                  "silence", "speed-offset", "speed-noise", "speed-stuck"]
+    duration_s: float = Field(gt=0, le=3600)
+    node: Literal["plant", "ctrl"] = "plant"
+    message: str | None = None
+    value: float | None = None  # drop: probability (default 1); delay: ms; offset/noise: rpm
+
+    @model_validator(mode="after")
+    def _value(self) -> FaultEvent:
+        if self.kind in SENSOR_FAULTS and self.node != "plant":
+            raise ValueError(f"{self.kind} is a plant sensor fault (node: plant)")
+        if self.kind == "drop" and self.value is not None and not 0 < self.value <= 1:
+            raise ValueError("drop: value is a probability in (0, 1]")
+        if self.kind in ("delay", "speed-offset", "speed-noise") and self.value is None:
+            raise ValueError(f"{self.kind} needs a value ({'ms' if self.kind == 'delay' else 'rpm'})")
+        if self.kind == "delay" and self.value is not None and not 0 < self.value <= 1000:
+            raise ValueError("delay: value is in ms, 0 < value <= 1000")
+        return self
 
 
 class Scenario(_Frozen):

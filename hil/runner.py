@@ -61,8 +61,8 @@ class RunOptions:
     rerun_connect: str | None = None
     extra_plant_args: tuple[str, ...] = ()
     extra_ctrl_args: tuple[str, ...] = ()
-    ctrl_restart_after_s: float | None = None  # fault drill: kill hil-ctrl at this scenario time...
-    ctrl_down_s: float = 0.1  # ...and start it again this much later
+    kill_ctrl_at_s: float | None = None  # drill: SIGKILL hil-ctrl this long after the scenario started...
+    restart_after_s: float | None = None  # ...and start a new one this much later (None: never)
     quiet: bool = False
     scenario_arg: str | None = None  # what the user named (a path stays a path)
 
@@ -120,7 +120,7 @@ def run(opts: RunOptions, progress: Any = None) -> dict[str, Any]:
     if opts.rerun_connect:
         common += ["--rerun-connect", opts.rerun_connect]
     ctrl_cmd = _daemon_cmd("hil.cli.ctrl") + common + [
-        "--controller", opts.controller, "--signals", str(out / "ctrl.npz"), "--stats", str(out / "ctrl.json")]
+        "--controller", opts.controller, "--scenario", opts.scenario_arg or opts.scenario.name, "--signals", str(out / "ctrl.npz"), "--stats", str(out / "ctrl.json")]
     if opts.gains:
         ctrl_cmd += ["--gains", opts.gains]
     plant_cmd = _daemon_cmd("hil.cli.plant") + common + [
@@ -131,8 +131,11 @@ def run(opts: RunOptions, progress: Any = None) -> dict[str, Any]:
         ctrl_cmd += ["--rrd", str(out / "ctrl.rrd"), "--recording-id", rec_id]
         plant_cmd += ["--rrd", str(out / "plant.rrd"), "--recording-id", rec_id]
     ctrl_cmd += list(opts.extra_ctrl_args)
+    started = out / "plant.started"
+    started.unlink(missing_ok=True)
+    plant_cmd += ["--started-file", str(started)]
     plant_cmd += list(opts.extra_plant_args)
-    for stale in ("plant.npz", "ctrl.npz", "plant.json", "ctrl.json"):
+    for stale in ("plant.npz", "ctrl.npz", "plant.json", "ctrl.json", "ctrl2.npz", "ctrl2.json", "ctrl2.rrd"):
         (out / stale).unlink(missing_ok=True)
 
     say(f"{opts.scenario.name} / {opts.controller}: bus {bus}, {'lock-step' if opts.lockstep else 'real time'}")
@@ -145,21 +148,22 @@ def run(opts: RunOptions, progress: Any = None) -> dict[str, Any]:
         while plant.poll() is None:
             if time.monotonic() - t0 > limit:
                 raise HilError(f"run did not finish within {limit:.0f} s; stopped both daemons")
-            if ctrl.poll() is not None and opts.ctrl_restart_after_s is None:
+            if ctrl.poll() is not None and opts.kill_ctrl_at_s is None:
                 raise HilError(f"hil-ctrl exited early (code {ctrl.returncode}): "
                                f"{_tail(out / 'ctrl.stderr.txt', 3)}")
-            if opts.ctrl_restart_after_s is not None and restarts == 0:
-                elapsed = time.monotonic() - t0
-                if elapsed > opts.ctrl_restart_after_s + 1.0:  # + plant start-up
-                    ctrl.kill()
+            if opts.kill_ctrl_at_s is not None and restarts == 0 and started.exists():
+                t_started = float(started.read_text() or "0")
+                if time.time() - t_started >= opts.kill_ctrl_at_s:
+                    ctrl.kill()  # SIGKILL: a crash, not a clean stop
                     ctrl.wait(5)
                     ctrl._hil_err.close()  # type: ignore[attr-defined]
-                    time.sleep(opts.ctrl_down_s)
-                    ctrl_cmd2 = [a if a != str(out / "ctrl.rrd") else str(out / "ctrl2.rrd") for a in ctrl_cmd]
-                    ctrl_cmd2 = [a if a != str(out / "ctrl.npz") else str(out / "ctrl2.npz") for a in ctrl_cmd2]
-                    ctrl = _start(ctrl_cmd2, out / "ctrl2.stderr.txt")
+                    say(f"drill: killed hil-ctrl at t = {time.time() - t_started:.3f} s")
                     restarts = 1
-            time.sleep(0.05)
+                    if opts.restart_after_s is not None:
+                        time.sleep(opts.restart_after_s)
+                        ctrl = _start(_renamed(ctrl_cmd, out, "ctrl", "ctrl2"), out / "ctrl2.stderr.txt")
+                        say(f"drill: restarted hil-ctrl at t = {time.time() - t_started:.3f} s")
+            time.sleep(0.005 if opts.kill_ctrl_at_s is not None else 0.05)
     finally:
         plant_rc = _stop(plant)
         ctrl_rc = _stop(ctrl)
@@ -176,6 +180,11 @@ def run(opts: RunOptions, progress: Any = None) -> dict[str, Any]:
 
     pstats = json.loads((out / "plant.json").read_text())
     cstats = json.loads((out / "ctrl.json").read_text()) if (out / "ctrl.json").exists() else {}
+    c2 = out / "ctrl2.json"
+    if c2.exists():  # a restarted controller (drill): its events belong to the run
+        cstats.setdefault("events", [])
+        cstats["events"] += [{"t": e["t"], "text": f"restarted controller (its own cycle count): {e['text']}"}
+                             for e in json.loads(c2.read_text()).get("events", [])]
     result: dict[str, Any] = {
         "scenario": opts.scenario.name, "controller": opts.controller, "gains": opts.gains or "default",
         "bus": bus, "mode": "lockstep" if opts.lockstep else "realtime",
@@ -190,6 +199,12 @@ def run(opts: RunOptions, progress: Any = None) -> dict[str, Any]:
         result["outputs"]["rrd"] = str(_merge_rrd(out))
     (out / "result.json").write_text(json.dumps(result, indent=2))
     return result
+
+
+def _renamed(cmd: list[str], out: Path, old: str, new: str) -> list[str]:
+    """The same command line with the per-process outputs DIR/old.* renamed DIR/new.*."""
+    prefix = str(out / old) + "."
+    return [str(out / new) + a[len(prefix) - 1:] if a.startswith(prefix) else a for a in cmd]
 
 
 def _merge_rrd(out: Path) -> Path:

@@ -23,11 +23,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fb-timeout-ms", type=float, default=5.0, metavar="MS",
                    help="no valid feedback for this long -> FAULT, zero command (default: 5 ms)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="exit after S seconds")
+    p.add_argument("--scenario", default=None, metavar="NAME",
+                   help="apply this scenario's faults that target the controller (node: ctrl)")
     return p
 
 
 def _body(args: argparse.Namespace) -> int:
-    from hil.config import gain_set, load_plant_config
+    from hil.config import gain_set, load_plant_config, load_scenario
     from hil.control import make_controller, nominal_model
     from hil.daemon.ctrl import CtrlDaemon, CtrlSettings
     from hil.errors import ConfigError
@@ -37,7 +39,8 @@ def _body(args: argparse.Namespace) -> int:
     cfg = load_plant_config(Path(args.config) if args.config else None)
     _, gains = gain_set(args.gains, Path(args.gains_file) if args.gains_file else None)
     controller = make_controller(args.controller, gains, nominal_model(cfg))
-    settings = CtrlSettings(bus=args.bus, lockstep=args.lockstep, fb_timeout_s=args.fb_timeout_ms / 1e3,
+    faults = load_scenario(args.scenario).faults if args.scenario else ()
+    settings = CtrlSettings(bus=args.bus, faults=faults, lockstep=args.lockstep, fb_timeout_s=args.fb_timeout_ms / 1e3,
                             duration_s=args.duration, cycle_s=1.0 / cfg.simulation.cycle_hz, dbc=args.dbc,
                             rt=rt_from_args(args), outputs=outputs_from_args(args))
     return CtrlDaemon(controller, settings, Say("hil-ctrl", args.quiet)).run()

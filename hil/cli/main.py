@@ -56,7 +56,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     opts = RunOptions(scenario=scenario, scenario_arg=args.scenario, controller=args.controller,
                       gains=args.gains, bus=args.bus, lockstep=args.lockstep, out=Path(args.out),
                       config=Path(args.config) if args.config else None, rt=args.rt,
-                      rrd=not args.no_rrd, rerun_connect=args.rerun_connect)
+                      rrd=not args.no_rrd, rerun_connect=args.rerun_connect,
+                      kill_ctrl_at_s=args.kill_ctrl_at, restart_after_s=args.restart_after)
     say = (lambda s: print(f"hil run: {s}", file=_sys.stderr, flush=True)) if not args.json else None
     result = run(opts, progress=say)
     if args.json:
@@ -132,6 +133,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-rrd", action="store_true", help="do not record to Rerun")
     p.add_argument("--rerun-connect", metavar="ADDR", default=None, help="stream live to a Rerun viewer")
     p.add_argument("--json", action="store_true", help="print one JSON object: metrics and timing")
+    p.add_argument("--kill-ctrl-at", type=float, default=None, metavar="S",
+                   help="drill: SIGKILL hil-ctrl S seconds after the scenario started")
+    p.add_argument("--restart-after", type=float, default=None, metavar="S",
+                   help="drill: start a new hil-ctrl S seconds after killing it")
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("run-all", help="the main job: every paper scenario x controller over the bus + report",

@@ -27,6 +27,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="valid commands needed to leave the safe state (default: 3)")
     p.add_argument("--wait-peer", type=float, default=15.0, metavar="S",
                    help="how long to wait for the controller's first frame (default: 15 s)")
+    p.add_argument("--started-file", metavar="FILE", type=Path, default=None,
+                   help="write the wall time to FILE when the scenario clock starts (drills, scripts)")
     return p
 
 
@@ -41,7 +43,8 @@ def _body(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     settings = PlantSettings(bus=args.bus, lockstep=args.lockstep, cmd_timeout_s=args.cmd_timeout_ms / 1e3,
                              resync_frames=args.resync_frames, wait_peer_s=args.wait_peer, dbc=args.dbc,
-                             rt=rt_from_args(args), outputs=outputs_from_args(args))
+                             started_file=args.started_file, rt=rt_from_args(args),
+                             outputs=outputs_from_args(args))
     return PlantDaemon(cfg, scenario, settings, Say("hil-plant", args.quiet)).run()
 
 

@@ -216,3 +216,59 @@ class Say:
         self.lines.append(text)
         if not self.quiet:
             print(f"{self.prog}: {text}", file=sys.stderr, flush=True)
+
+
+class Transmitter:
+    """One node's way onto the bus: clamp + encode (counter, CRC) + scenario faults + send + log.
+
+    Every frame of a daemon goes through :meth:`send`; delayed frames (fault ``delay``) wait in a queue
+    that :meth:`flush_delayed` empties when their time has come.
+    """
+
+    def __init__(self, bus: can.BusABC, codec: Any, names: Any, faults: Any, tx: TxCounter, log: Any) -> None:
+        self.bus = bus
+        self.codec = codec
+        self.enc = {n: codec.encoder(n) for n in names}
+        self.faults = faults
+        self.tx = tx
+        self.log = log
+        self.delayed: list[tuple[float, can.Message]] = []
+        self.dropped = 0
+
+    def send(self, name: str, values: dict[str, Any], t_sim: float) -> tuple[can.Message | None, int]:
+        """Send ``name``; returns (the frame, or None if a fault swallowed it, and its alive counter)."""
+        enc = self.enc[name]
+        counter = enc.next_counter
+        act = self.faults.action(name, t_sim, counter) if self.faults else None
+        clamped = self.codec.clamp(name, values)
+        if act is None:
+            msg = enc.encode(clamped)
+            send(self.bus, msg, self.tx, self.log)
+            return msg, counter
+        if not act.send:
+            self.dropped += 1
+            if act.advance_counter:
+                enc.next_counter = (counter + 1) % 16
+            return None, counter
+        if act.counter is not None:
+            counter = act.counter
+        msg = enc.encode(clamped, counter=act.counter, corrupt_crc=act.corrupt_crc)
+        if act.corrupt_payload:
+            from hil.faults import flip_payload_bit
+
+            flip_payload_bit(msg.data)
+        if act.delay_s > 0:
+            self.delayed.append((time.monotonic() + act.delay_s, msg))
+            return msg, counter
+        send(self.bus, msg, self.tx, self.log)
+        return msg, counter
+
+    def flush_delayed(self) -> None:
+        if not self.delayed:
+            return
+        now = time.monotonic()
+        due = [m for when, m in self.delayed if when <= now]
+        if due:
+            self.delayed = [(w, m) for w, m in self.delayed if w > now]
+            for msg in due:
+                send(self.bus, msg, self.tx, self.log)

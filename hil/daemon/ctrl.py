@@ -22,7 +22,9 @@ from hil.control.base import SpeedController
 from hil.control.node import ControllerState, CtrlNode
 from hil.daemon.common import (BITRATE, DaemonOutputs, RtChoice, Say, Stop, TxCounter,
                                block_stop_signals, close_outputs, install_stop_handlers,
-                               open_outputs, send, write_json)
+                               open_outputs, Transmitter, write_json)
+from hil.config import FaultEvent
+from hil.faults import TxFaults
 from hil.stats import LatencyStats
 
 CTRL_SIGNALS = (
@@ -44,6 +46,7 @@ class CtrlSettings:
     cycle_s: float = 0.001
     dbc: str | None = None
     rt: RtChoice = field(default_factory=RtChoice)
+    faults: tuple[FaultEvent, ...] = ()
     outputs: DaemonOutputs = field(default_factory=DaemonOutputs)
 
 
@@ -56,7 +59,6 @@ class CtrlDaemon:
         timeouts = {"INV_Feedback": settings.fb_timeout_s}
         self.tracker = RxTracker(self.codec, ["INV_Feedback", "VCU_SpeedRequest"], timeouts=timeouts)
         c = self.codec
-        self.enc = {n: c.encoder(n) for n in ("MCU_CurrentCmd", "MCU_Status", "MCU_Timing", "MCU_Diag")}
         self.tx_ids = c.tx_ids("CTRL")
         self.tx = TxCounter()
         self.lateness = LatencyStats()
@@ -66,7 +68,9 @@ class CtrlDaemon:
         self.last_fb_time: float | None = None
         self.fb_frames = 0
         self.e2e_errors = 0
-        self.faults: list[float] = []
+        self.fault_times: list[float] = []
+        self.tx_faults = TxFaults(settings.faults, "ctrl")
+        self.txr: Transmitter | None = None
         self.recoveries: list[float] = []
         self.status_ticks = 0
         self.status_misses = 0
@@ -83,12 +87,21 @@ class CtrlDaemon:
         out = self.s.outputs
         self.bus = open_bus(self.s.bus, own_tx_ids=self.tx_ids)
         self.rec, self.log = open_outputs(out, CTRL_SIGNALS, blueprint=False)
+        self.txr = Transmitter(self.bus, self.codec, ("MCU_CurrentCmd", "MCU_Status", "MCU_Timing", "MCU_Diag"),
+                               self.tx_faults, self.tx, self.log)
 
     def _t_sim(self) -> float:
         return max(self.k, 0) * self.s.cycle_s
 
-    def _event(self, text: str) -> None:
+    def _t_now(self) -> float:
+        """Scenario time now: the last feedback's cycle plus the time since it arrived (real time)."""
         t = self._t_sim()
+        if not self.s.lockstep and self.last_fb_time is not None:
+            t += max(0.0, time.time() - self.last_fb_time)
+        return t
+
+    def _event(self, text: str) -> None:
+        t = self._t_now()
         self.events.append((t, text))
         self.say(f"t={t:.3f} s: {text}")
         if self.rec is not None:
@@ -119,8 +132,10 @@ class CtrlDaemon:
         cmd = self.node.on_feedback(decoded.values, self.k)
         cmd["CurrentCmd_FbEcho"] = decoded.counter
         assert self.bus is not None
-        send(self.bus, self.enc["MCU_CurrentCmd"].encode(self.codec.clamp("MCU_CurrentCmd", cmd)),
-             self.tx, self.log)
+        assert self.txr is not None
+        self._announce_faults()
+        self.txr.flush_delayed()
+        self.txr.send("MCU_CurrentCmd", cmd, self._t_sim())
         if was_fault:
             self.recoveries.append(self._t_sim())
             self._event("valid feedback again: RUN")
@@ -153,34 +168,35 @@ class CtrlDaemon:
         self.last_fb_time = now
 
     def _send_status(self) -> None:
-        assert self.bus is not None
-        c, bus, tx, log, node = self.codec, self.bus, self.tx, self.log, self.node
+        txr, node, t = self.txr, self.node, self._t_sim()
+        assert txr is not None
+        txr.flush_delayed()
         if node.state == ControllerState.FAULT:
-            send(bus, self.enc["MCU_CurrentCmd"].encode(c.clamp("MCU_CurrentCmd", {
-                **node.on_feedback_lost(), "CurrentCmd_FbEcho": 0})), tx, log)
-        send(bus, self.enc["MCU_Status"].encode(c.clamp("MCU_Status", {
-            "CtrlSt_DistEst": node.last_d_hat, "CtrlSt_Sliding": node.last_sliding,
-            "CtrlSt_State": int(node.state)})), tx, log)
-        send(bus, self.enc["MCU_Timing"].encode(c.clamp("MCU_Timing", {
-            "CtrlTm_LatenessUs": min(65535, self.lateness.window_max_and_reset()),
-            "CtrlTm_ComputeUs": min(65535, self.compute.window_max_and_reset()),
-            "CtrlTm_FrameAgeUs": min(65535, self.late_last),
-            "CtrlTm_Misses": self.status_misses % 256})), tx, log)
+            txr.send("MCU_CurrentCmd", {**node.on_feedback_lost(), "CurrentCmd_FbEcho": 0}, t)
+        txr.send("MCU_Status", {"CtrlSt_DistEst": node.last_d_hat, "CtrlSt_Sliding": node.last_sliding,
+                                "CtrlSt_State": int(node.state)}, t)
+        txr.send("MCU_Timing", {
+            "CtrlTm_LatenessUs": self.lateness.window_max_and_reset(),
+            "CtrlTm_ComputeUs": self.compute.window_max_and_reset(),
+            "CtrlTm_FrameAgeUs": self.late_last, "CtrlTm_Misses": self.status_misses % 256}, t)
         self.status_ticks += 1
         if self.status_ticks % 10 == 0:
             fb = self.tracker.checkers["INV_Feedback"]
-            send(bus, self.enc["MCU_Diag"].encode(c.clamp("MCU_Diag", {
-                "CtrlDg_E2EErrors": min(65535, fb.repeated + fb.wrong_sequence + fb.error),
-                "CtrlDg_Timeouts": min(255, len(self.faults)),
-                "CtrlDg_UnknownFrames": min(65535, self.tracker.unknown_frames),
-                "CtrlDg_Uptime": min(65535, int(time.monotonic() - self.t_start))})), tx, log)
+            txr.send("MCU_Diag", {
+                "CtrlDg_E2EErrors": fb.repeated + fb.wrong_sequence + fb.error,
+                "CtrlDg_Timeouts": len(self.fault_times), "CtrlDg_UnknownFrames": self.tracker.unknown_frames,
+                "CtrlDg_Uptime": int(time.monotonic() - self.t_start)}, t)
+
+    def _announce_faults(self) -> None:
+        for e in self.tx_faults.newly_active(self._t_sim()):
+            self._event(f"fault {e.kind} on {e.message or 'all frames'} for {e.duration_s * 1e3:g} ms")
 
     def _supervise(self) -> None:
         if self.s.lockstep or self.node.state != ControllerState.RUN:
             return
         if self.tracker.status("INV_Feedback", time.monotonic()) is E2EState.TIMEOUT:
             self.node.on_feedback_lost()
-            self.faults.append(self._t_sim())
+            self.fault_times.append(self._t_now())
             self._event(f"no valid feedback for {self.s.fb_timeout_s * 1e3:g} ms: FAULT, zero command")
             self._send_status()
 
@@ -239,7 +255,7 @@ class CtrlDaemon:
             "e2e": {"ok": fb.ok, "repeated": fb.repeated, "wrong_sequence": fb.wrong_sequence,
                     "error": fb.error},
             "unknown_frames": self.tracker.unknown_frames,
-            "faults_s": self.faults, "recoveries_s": self.recoveries,
+            "faults_s": self.fault_times, "faults_applied": dict(self.tx_faults.applied), "recoveries_s": self.recoveries,
             "events": [{"t": t, "text": x} for t, x in self.events],
             "tx_frames": self.tx.frames, "tx_bits": self.tx.bits, "tx_errors": self.tx.errors,
             "bus_load_pct": 100.0 * self.tx.bits / (wall * BITRATE) if wall else None,
@@ -259,6 +275,6 @@ class CtrlDaemon:
         if not self.t_start:
             return
         self.say(f"{result}; {self.fb_frames} feedback frames, E2E errors {self.e2e_errors}, "
-                 f"faults {len(self.faults)}")
+                 f"faults {len(self.fault_times)}")
         for e in errors:
             self.say(f"error writing {e}")

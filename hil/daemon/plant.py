@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import can
@@ -25,7 +26,8 @@ from hil.clock import DeadlineLoop, MonotonicClock
 from hil.config import PlantConfig, Scenario
 from hil.daemon.common import (BITRATE, DaemonOutputs, RtChoice, Say, Stop, TxCounter,
                                block_stop_signals, close_outputs, install_stop_handlers,
-                               open_outputs, send, write_json)
+                               open_outputs, Transmitter, write_json)
+from hil.faults import TxFaults
 from hil.errors import BusError, PeerLostError
 from hil.plant.node import InverterState, PlantNode
 from hil.stats import LatencyStats
@@ -41,6 +43,9 @@ PLANT_SIGNALS = (
     "timing/plant/frame_age_us", "timing/plant/misses",
     "e2e/plant/state", "e2e/plant/errors",
 )
+
+#: a command must answer the latest feedback or the one before (its FbEcho), else it is not acted on
+MAX_COMMAND_AGE_CYCLES = 1
 
 FAULT_CMD_TIMEOUT = 1 << 0
 FAULT_CMD_E2E = 1 << 1
@@ -58,6 +63,7 @@ class PlantSettings:
     lockstep_timeout_s: float = 5.0
     rx_margin_s: float = 0.0004
     dbc: str | None = None
+    started_file: Path | None = None  # touched when the scenario clock starts (for drills)
     rt: RtChoice = field(default_factory=RtChoice)
     outputs: DaemonOutputs = field(default_factory=DaemonOutputs)
 
@@ -74,8 +80,8 @@ class PlantDaemon:
         self.tracker = RxTracker(self.codec, ["MCU_CurrentCmd"],
                                  timeouts={"MCU_CurrentCmd": settings.cmd_timeout_s})
         c = self.codec
-        self.enc = {name: c.encoder(name) for name in (
-            "INV_Feedback", "VCU_SpeedRequest", "INV_Status", "INV_Timing", "SIM_GroundTruth", "INV_Diag")}
+        self.faults = TxFaults(scenario.faults, "plant")
+        self.txr: Transmitter | None = None
         self.tx_ids = c.tx_ids("PLANT", "VCU")
         self.id_cmd = c.frame_id("MCU_CurrentCmd")
         self.id_status = c.frame_id("MCU_Status")
@@ -88,8 +94,11 @@ class PlantDaemon:
         self.stale_cycles = 0
         self.resync_count = 0
         self.safe_entries: list[float] = []
+        self.safe_after_last_valid: list[float] = []  # wall seconds from the last valid command to SAFE
         self.resumes: list[float] = []
         self.cmd_e2e_errors = 0
+        self.stale_commands = 0
+        self.last_valid_cmd = math.inf  # set when the scenario clock starts
         self.d_hat_bus = 0.0
         self.sliding_bus = 0.0
         self.rx_frames = 0
@@ -111,6 +120,9 @@ class PlantDaemon:
         out = self.s.outputs
         self.bus = open_bus(self.s.bus, own_tx_ids=self.tx_ids)
         self.rec, self.log = open_outputs(out, PLANT_SIGNALS, blueprint=True)
+        self.txr = Transmitter(self.bus, self.codec, (
+            "INV_Feedback", "VCU_SpeedRequest", "INV_Status", "INV_Timing", "SIM_GroundTruth", "INV_Diag"),
+            self.faults, self.tx, self.log)
 
     def _wait_for_controller(self) -> None:
         """Start the scenario clock only once the controller is on the bus (its MCU_Status)."""
@@ -150,6 +162,13 @@ class PlantDaemon:
                 return
             v = decoded.values
             echo = int(v["CurrentCmd_FbEcho"])
+            if (self.fb_counter - echo) % 16 > MAX_COMMAND_AGE_CYCLES:
+                # E2E-valid but answering old feedback (delayed, or a FAULT-mode zero command): not
+                # acted on and no proof of a live controller
+                self.stale_commands += 1
+                self.resync_count = 0
+                return
+            self.last_valid_cmd = now
             sent = self.fb_sent_at[echo]
             if echo == self.fb_counter and not math.isnan(sent):
                 self.rt_last = (time.perf_counter() - sent) * 1e6
@@ -186,50 +205,53 @@ class PlantDaemon:
         return bits
 
     def _send_cycle_frames(self, k: int) -> None:
-        assert self.bus is not None
-        node, bus, tx, log, c = self.node, self.bus, self.tx, self.log, self.codec
+        node, txr = self.node, self.txr
+        assert txr is not None
+        t_sim = k * node.schedule.cycle_s
+        for e in self.faults.newly_active(t_sim):
+            where = e.message or "all frames"
+            self._event(t_sim, f"fault {e.kind} on {where} for {e.duration_s * 1e3:g} ms")
+        txr.flush_delayed()
         req = node.speed_request(k)
         if req is not None:
-            send(bus, self.enc["VCU_SpeedRequest"].encode(c.clamp("VCU_SpeedRequest", req)), tx, log)
-        fb_enc = self.enc["INV_Feedback"]
-        self.fb_counter = fb_enc.next_counter
+            txr.send("VCU_SpeedRequest", req, t_sim)
         self.fresh = False
-        msg = fb_enc.encode(c.clamp("INV_Feedback", node.feedback()))
-        self.fb_sent_at[self.fb_counter] = time.perf_counter()
-        send(bus, msg, tx, log)
+        sent_at = time.perf_counter()
+        _msg, self.fb_counter = txr.send("INV_Feedback", node.feedback(), t_sim)
+        self.fb_sent_at[self.fb_counter] = sent_at
         if k % 10 == 5:
             p = node.plant
-            send(bus, self.enc["INV_Status"].encode(c.clamp("INV_Status", {
+            txr.send("INV_Status", {
                 "InvSt_Vdc": p.p[7] * math.sqrt(3.0), "InvSt_State": int(node.state),
-                "InvSt_Faults": self._faults(), "InvSt_Torque": p.torque_nm})), tx, log)
-            send(bus, self.enc["SIM_GroundTruth"].encode(c.clamp("SIM_GroundTruth", {
+                "InvSt_Faults": self._faults(), "InvSt_Torque": p.torque_nm}, t_sim)
+            txr.send("SIM_GroundTruth", {
                 "GT_LoadTorque": p.load_nm, "GT_VehicleSpeed": max(0.0, p.vehicle_speed_kmh),
-                "GT_Grade": node.schedule.grade_pct[k]})), tx, log)
+                "GT_Grade": node.schedule.grade_pct[k]}, t_sim)
             loop = self.loop
             late = loop.lateness.window_max_and_reset() if loop else 0.0
             comp = loop.compute.window_max_and_reset() if loop else 0.0
-            send(bus, self.enc["INV_Timing"].encode(c.clamp("INV_Timing", {
-                "InvTm_LatenessUs": min(65535, late), "InvTm_ComputeUs": min(65535, comp),
-                "InvTm_FrameAgeUs": min(65535, self.window_rt_max),
-                "InvTm_Misses": (loop.misses if loop else 0) % 256})), tx, log)
+            txr.send("INV_Timing", {
+                "InvTm_LatenessUs": late, "InvTm_ComputeUs": comp, "InvTm_FrameAgeUs": self.window_rt_max,
+                "InvTm_Misses": (loop.misses if loop else 0) % 256}, t_sim)
             self.window_rt_max = 0.0
         if k % 100 == 50:
-            send(bus, self.enc["INV_Diag"].encode(c.clamp("INV_Diag", {
-                "InvDg_E2EErrors": min(65535, self.cmd_e2e_errors),
-                "InvDg_Timeouts": min(255, len(self.safe_entries)),
-                "InvDg_UnknownFrames": min(65535, self.tracker.unknown_frames),
-                "InvDg_Uptime": min(65535, int(time.monotonic() - self.t_start))})), tx, log)
+            txr.send("INV_Diag", {
+                "InvDg_E2EErrors": self.cmd_e2e_errors, "InvDg_Timeouts": len(self.safe_entries),
+                "InvDg_UnknownFrames": self.tracker.unknown_frames,
+                "InvDg_Uptime": int(time.monotonic() - self.t_start)}, t_sim)
 
     def _supervise(self, k: int, t_sim: float) -> None:
         """Before cycle k: count a stale command; enter the safe state on a command timeout."""
         node = self.node
+        if k == 0:  # the timeout runs from the first cycle on
+            self.last_valid_cmd = time.monotonic()
         if k > 0 and not self.fresh and node.state == InverterState.RUN:
             self.stale_cycles += 1
-        if node.state == InverterState.RUN and \
-                self.tracker.status("MCU_CurrentCmd", time.monotonic()) is E2EState.TIMEOUT:
+        if node.state == InverterState.RUN and time.monotonic() - self.last_valid_cmd > self.s.cmd_timeout_s:
             node.enter_safe_state()
             self.resync_count = 0
             self.safe_entries.append(t_sim)
+            self.safe_after_last_valid.append(time.monotonic() - self.last_valid_cmd)
             self._event(t_sim, f"no valid command for {self.s.cmd_timeout_s * 1e3:g} ms: SAFE "
                                "(gates blocked, torque 0)")
 
@@ -263,7 +285,8 @@ class PlantDaemon:
             while (msg := bus.recv(0.0)) is not None:
                 self._handle(msg, t_sim)
             # slots missed while we were not running: physics advances, no frames, counted
-            fb_enc = self.enc["INV_Feedback"]
+            assert self.txr is not None
+            fb_enc = self.txr.enc["INV_Feedback"]
             for j in range(k_done + 1, k):
                 node.advance(j)
                 self._record(j)
@@ -322,6 +345,9 @@ class PlantDaemon:
                 self.rt_report = apply_rt(rt_opts)
                 self.say(self.rt_report.summary())
             self.t_start = time.monotonic()
+            self.last_valid_cmd = self.t_start
+            if self.s.started_file is not None:
+                self.s.started_file.write_text(f"{time.time():.6f}\n")
             if self.s.lockstep:
                 self._run_lockstep()
             else:
@@ -354,13 +380,14 @@ class PlantDaemon:
             "round_trip_us": self.round_trip.to_dict(),
             "frame_age_us": self.frame_age.to_dict(),
             "deadline_misses": loop.misses if loop else 0,
-            "stale_command_cycles": self.stale_cycles,
+            "stale_command_cycles": self.stale_cycles, "stale_commands_rejected": self.stale_commands,
             "tx_frames": self.tx.frames, "tx_bits": self.tx.bits, "tx_errors": self.tx.errors,
-            "rx_frames": self.rx_frames,
+            "rx_frames": self.rx_frames, "faults_applied": dict(self.faults.applied),
             "e2e": {"ok": cmd_checker.ok, "repeated": cmd_checker.repeated,
                     "wrong_sequence": cmd_checker.wrong_sequence, "error": cmd_checker.error},
             "unknown_frames": self.tracker.unknown_frames,
             "safe_state_entries_s": self.safe_entries, "resumes_s": self.resumes,
+            "safe_after_last_valid_command_s": self.safe_after_last_valid,
             "events": [{"t": t, "text": x} for t, x in self.events],
             "bus_load_pct": 100.0 * self.tx.bits / (wall * BITRATE) if wall else None,
             "log_error": getattr(self.log, "error", None) and str(self.log.error),

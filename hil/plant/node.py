@@ -14,7 +14,7 @@ from enum import IntEnum
 
 import numpy as np
 
-from hil.config import PlantConfig, Scenario
+from hil.config import SENSOR_FAULTS, PlantConfig, Scenario
 from hil.plant.system import Plant
 from hil.scenario import Schedule
 
@@ -31,10 +31,8 @@ class InverterState(IntEnum):
 
 @dataclass
 class SensorFaults:
-    """Plant-side sensor faults (scenario events or `hil fault`)."""
+    """State of the plant-side speed-sensor faults (scenario events ``speed-*``)."""
 
-    speed_offset_rpm: float = 0.0
-    speed_noise_rpm: float = 0.0
     speed_stuck: bool = False
     stuck_value_rpm: float = 0.0
     rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
@@ -54,6 +52,7 @@ class PlantNode:
         self.enabled = True
         self.state = InverterState.RUN
         self.sensor = SensorFaults()
+        self.sensor_faults = tuple(e for e in scenario.faults if e.kind in SENSOR_FAULTS)
         n = self.schedule.n_cycles
         self.record = {name: np.zeros(n) for name in RECORD_FIELDS}
         self.k = 0
@@ -64,17 +63,27 @@ class PlantNode:
 
     # --------------------------------------------------------------- frames out
     def feedback(self) -> dict[str, float]:
-        """INV_Feedback payload: the sensors at t_k."""
+        """INV_Feedback payload: the sensors at t_k (with the scenario's sensor faults)."""
         x = self.plant
         speed = x.speed_rpm
-        s = self.sensor
-        if s.speed_stuck:
-            speed = s.stuck_value_rpm
-        else:
-            speed += s.speed_offset_rpm
-            if s.speed_noise_rpm:
-                speed += float(s.rng.normal(0.0, s.speed_noise_rpm))
+        if self.sensor_faults:
+            speed = self._faulty_speed(speed)
         return {"Fb_Speed": speed, "Fb_Iq": x.i_q, "Fb_Id": x.i_d}
+
+    def _faulty_speed(self, speed: float) -> float:
+        t = self.k * self.schedule.cycle_s
+        s = self.sensor
+        for e in self.sensor_faults:
+            active = e.t <= t < e.t + e.duration_s
+            if e.kind == "speed-stuck":
+                if active and not s.speed_stuck:
+                    s.stuck_value_rpm = speed
+                s.speed_stuck = active
+            elif active and e.kind == "speed-offset":
+                speed += e.value or 0.0
+            elif active and e.kind == "speed-noise":
+                speed += float(s.rng.normal(0.0, e.value or 0.0))
+        return s.stuck_value_rpm if s.speed_stuck else speed
 
     def speed_request(self, k: int) -> dict[str, float] | None:
         """VCU_SpeedRequest payload when due at cycle k (rest-of-bus VCU), else None."""
