@@ -158,12 +158,14 @@ def paced(out: Path, seconds: float, flush: float) -> dict:
     tid = rec._thread.native_id
     cost = np.empty(n, dtype=np.int64)
     pc = time.perf_counter_ns
+    tc = time.thread_time_ns  # CPU time of this thread: immune to being preempted by other processes
     log = rec.log
 
     def work(k: int) -> None:
-        a = pc()
+        clock = pc if k % 2 == 0 else tc  # even cycles: wall time per call, odd cycles: CPU time per call
+        a = clock()
         log(k * 1e-3, data[k])
-        cost[k] = pc() - a
+        cost[k] = clock() - a
 
     p0, m0, w0 = time.process_time(), time.thread_time(), time.perf_counter()
     late = paced_loop(seconds, work)
@@ -174,14 +176,15 @@ def paced(out: Path, seconds: float, flush: float) -> dict:
     size = path.stat().st_size
     us = cost / 1000.0
     print(f"[paced 1 kHz] {n} cycles ({seconds:.0f} s), flush every {flush} s")
-    print("  " + stats_line("log()", us))
+    print("  " + stats_line("log() wall", us[0::2]))
+    print("  " + stats_line("log() CPU ", us[1::2]))
     print(f"  background CPU: recorder thread {bg_thread:.2f} s = {100 * bg_thread / wall:.2f} % of a core; "
           f"all non-loop threads {100 * other_cpu / wall:.2f} % of a core")
     for name, lt in (("without recorder", base), ("with recorder", late)):
         print(f"  wake lateness {name}: p50 {pct(lt, 50):.0f} µs, p99 {pct(lt, 99):.0f} µs, max {lt.max():.0f} µs, "
               f">500 µs late: {int((lt > 500).sum())} of {len(lt)}")
     print(f"  file {size / 1e6:.2f} MB = {size / 1e6 / (seconds / 60):.2f} MB per minute at 1 kHz")
-    return {"path": path, "size": size, "us": us}
+    return {"path": path, "size": size, "us": us[0::2]}
 
 
 def optimize(free: dict, out: Path, sim_s: float) -> None:
