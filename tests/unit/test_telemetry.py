@@ -414,6 +414,20 @@ def test_view_without_display_says_how(tmp_path: Path, monkeypatch: pytest.Monke
     with pytest.raises(RecordingError):
         T.view(tmp_path / "missing.rrd")
 
+    # with a display: starts the viewer binary on the file (a stand-in binary records its argv)
+    fake = tmp_path / "fake-rerun"
+    argv_file = tmp_path / "argv"
+    fake.write_text(f"#!/bin/sh\necho \"$@\" > {argv_file}\n")
+    fake.chmod(0o755)
+    monkeypatch.setattr(T, "rerun_cli", lambda: str(fake))
+    monkeypatch.setenv("DISPLAY", ":99")
+    msg = T.view(path)
+    assert msg.startswith(f"opened the Rerun viewer on {path}")
+    deadline = time.monotonic() + 5
+    while not argv_file.exists() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert argv_file.read_text().strip() == str(path)
+
 
 def test_only_telemetry_imports_rerun() -> None:
     offenders = []
