@@ -153,7 +153,9 @@ def test_entities_multi_series_for_full_groups_and_single_for_partial(tmp_path: 
     with T.Recorder(signals=PLANT, recording_id="ent", rrd_path=path) as rec:
         for k in range(100):
             rec.log(k * 1e-3, [float(k)] * len(PLANT))
-    temporal = {ch.entity_path for ch in RrdReader(path).stream() if not ch.is_static}
+    chunks = list(RrdReader(path).stream())
+    temporal = {ch.entity_path for ch in chunks if not ch.is_static}
+    assert {tuple(ch.timeline_names) for ch in chunks if not ch.is_static} == {("sim_time",)}  # no log_time
     # full groups → one entity each; partial groups (speed, observer) → one entity per signal
     assert temporal == {
         "/current",
