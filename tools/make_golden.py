@@ -16,7 +16,9 @@ The controller's inputs are frozen next to the log, so retuning config/ does not
 - tests/data/golden_gains.yaml      copy of config/controllers.yaml at generation time
 - tests/data/golden_plant.yaml      copy of config/plant.yaml (the controller's nominal model)
 - tests/data/golden_scenario.yaml   the scenario that was run
-- tests/data/golden_smc_smdo_lockstep.json   provenance: command, git commit, counts, metrics
+- tests/data/golden_smc_smdo_lockstep.json   provenance: command, git commit, counts, metrics (for the
+  shortened scenario the steady-state and ripple metrics fall into the start-up, whose windows are meant for
+  the 2 s scenario: informative only)
 
 After the run the tool checks ``hil replay LOG --rerun-controller smc-smdo --gains-file ... --config ...``
 matches (exit 0) and fails otherwise.
