@@ -164,10 +164,24 @@ def build_parser() -> argparse.ArgumentParser:
     add_replay_parser(sub)
     add_view_parser(sub)
 
+    p = sub.add_parser("fault", help="a rogue node on a live bus: flood, fuzz, spoof, stale",
+                       add_help=False, description="see `hil fault --help`")
+    p.add_argument("fault_args", nargs=argparse.REMAINDER)
+    p.set_defaults(func=lambda a: _fault_main(a.fault_args))
+
     return parser
 
 
+def _fault_main(rest: list[str]) -> int:
+    from hil.cli.fault import main as fault_main
+
+    return fault_main(rest)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    args = list(sys.argv[1:] if argv is None else argv)
+    if args[:1] == ["fault"]:  # its own parser, options and all
+        return _fault_main(args[1:])
     parser = build_parser()
     return run_main(lambda a: a.func(a), parser, argv)
 

@@ -1,0 +1,117 @@
+"""`hil fault --bus SPEC KIND`: a rogue node on a live bus.
+
+Kinds:
+  flood    highest-priority frames (ID 0x000, 8 bytes) at --rate per second: bus load and arbitration pressure
+  fuzz     random frames: random payloads and DLCs on the rig's own IDs, and random unknown IDs
+  spoof    frames of --message with plausible payloads but a wrong CRC (a node impersonating another)
+  stale    replays the last frame it heard of --message again and again (a frozen counter)
+
+Frame-level faults of the daemons' own traffic (drop, delay, corrupt, counter, silence) belong to the sender
+and are scenario events (README, "Faults"); this command adds the faults a third node can cause.
+Every loop is bounded by --duration and --count.
+"""
+
+from __future__ import annotations
+
+import argparse
+import random
+import sys
+import time
+from collections.abc import Sequence
+
+import can
+
+from hil.cli.common import EXIT_OK, run_main
+
+KINDS = ("flood", "fuzz", "spoof", "stale")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="hil fault", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog=__doc__.split("\n", 2)[2])
+    p.add_argument("kind", choices=KINDS, help="what to inject")
+    p.add_argument("--bus", required=True, metavar="SPEC", help="the bus (as for hil-plant)")
+    p.add_argument("--duration", type=float, default=1.0, metavar="S", help="how long (default 1 s)")
+    p.add_argument("--rate", type=float, default=1000.0, metavar="HZ", help="frames per second (default 1000)")
+    p.add_argument("--count", type=int, default=100_000, metavar="N", help="at most N frames (default 100000)")
+    p.add_argument("--message", default="MCU_CurrentCmd", metavar="NAME",
+                   help="message for spoof/stale (default MCU_CurrentCmd)")
+    p.add_argument("--delay", type=float, default=0.0, metavar="S", help="wait S seconds before starting")
+    p.add_argument("--seed", type=int, default=0, help="random seed (fuzz, spoof)")
+    p.add_argument("--dbc", default=None, metavar="FILE", help="DBC file (default dbc/hil_ev.dbc)")
+    return p
+
+
+def _body(args: argparse.Namespace) -> int:
+    from hil.canbus.bus import open_bus
+    from hil.canbus.codec import DEFAULT_DBC, Codec
+    from hil.errors import ConfigError
+
+    if args.rate <= 0 or args.duration <= 0 or args.count < 1:
+        raise ConfigError("--rate, --duration and --count must be positive")
+    codec = Codec(args.dbc or DEFAULT_DBC)
+    if args.kind in ("spoof", "stale") and args.message not in codec.message_names:
+        raise ConfigError(f"--message {args.message!r}: not in the DBC (known: {', '.join(codec.message_names)})")
+    rng = random.Random(args.seed)
+    our_ids = [codec.frame_id(n) for n in codec.message_names]
+    bus = open_bus(args.bus)
+    sent = errors = 0
+    try:
+        time.sleep(args.delay)
+        stale: can.Message | None = None
+        if args.kind == "stale":
+            target = codec.frame_id(args.message)
+            end = time.monotonic() + 5.0
+            while stale is None and time.monotonic() < end:
+                m = bus.recv(0.1)
+                if m is not None and m.arbitration_id == target:
+                    stale = m
+            if stale is None:
+                print(f"hil fault: error: heard no {args.message} within 5 s", file=sys.stderr)
+                return 2
+        period = 1.0 / args.rate
+        t0 = time.monotonic()
+        while sent < args.count and time.monotonic() - t0 < args.duration:
+            if args.kind == "flood":
+                msg = can.Message(arbitration_id=0x000, data=bytes(8), is_extended_id=False)
+            elif args.kind == "fuzz":
+                if rng.random() < 0.7:
+                    fid = rng.choice(our_ids)
+                else:
+                    fid = rng.randrange(0x001, 0x7FF)
+                dlc = rng.choice((0, 1, 4, 7, 8, 8, 8))
+                msg = can.Message(arbitration_id=fid, data=bytes(rng.randrange(256) for _ in range(dlc)),
+                                  is_extended_id=False)
+            elif args.kind == "spoof":
+                enc = codec.encoder(args.message)
+                info = codec.initial_values(args.message)
+                good = enc.encode(info)
+                msg = can.Message(arbitration_id=good.arbitration_id, data=bytearray(good.data),
+                                  is_extended_id=False)
+                msg.data[0] ^= 0xFF  # the CRC byte
+            else:
+                assert stale is not None
+                msg = can.Message(arbitration_id=stale.arbitration_id, data=stale.data, is_extended_id=False)
+            try:
+                bus.send(msg, timeout=0.001)
+                sent += 1
+            except (can.CanError, OSError):
+                errors += 1
+            next_t = t0 + sent * period
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+    finally:
+        bus.shutdown()
+    print(f"hil fault: {args.kind}: sent {sent} frames in {time.monotonic() - t0:.2f} s"
+          + (f", {errors} send errors" if errors else ""))
+    return EXIT_OK
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return run_main(_body, build_parser(), argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,58 @@
+"""A rogue third node on the live bus: fuzzing, spoofing, flooding. Both daemons stay up, count what they
+reject, never act on it, and finish the scenario."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.bus
+
+
+def _args(bus: str, tmp: Path, node: str) -> list[str]:
+    return ["--bus", bus, "--stats", str(tmp / f"{node}.json"), "--can-log", str(tmp / f"{node}.log"),
+            "--signals", str(tmp / f"{node}.npz")]
+
+
+def _run_with_rogue(daemons, bus: str, tmp: Path, *rogue: str) -> tuple[dict, dict, int]:
+    ctrl = daemons.start("ctrl", *_args(bus, tmp, "ctrl"), "--controller", "smc-smdo")
+    plant = daemons.start("plant", *_args(bus, tmp, "plant"), "--scenario", "paper-load-step")
+    fault = daemons.start("fault", *rogue, "--bus", bus)
+    assert plant.wait(90) == 0, daemons.stderr("plant")
+    rc_fault = fault.wait(30)
+    assert daemons.stop(ctrl) == 0, daemons.stderr("ctrl")
+    return (json.loads((tmp / "plant.json").read_text()), json.loads((tmp / "ctrl.json").read_text()),
+            rc_fault)
+
+
+@pytest.mark.timeout(120)
+def test_fuzzed_frames_are_counted_and_ignored_and_both_daemons_finish(daemons, bus_spec, tmp_path) -> None:
+    plant, ctrl, rc = _run_with_rogue(daemons, bus_spec, tmp_path, "fuzz", "--count", "3000", "--rate", "2000",
+                                      "--duration", "1.5", "--delay", "2.5", "--seed", "7")
+    assert rc == 0, daemons.stderr("fault")
+    assert plant["result"] == "completed" and plant["cycles"] == 2000
+    assert ctrl["result"].startswith("stopped by SIGTERM")
+    assert plant["unknown_frames"] > 0 and ctrl["unknown_frames"] > 0
+    assert plant["e2e"]["error"] > 0 and ctrl["e2e"]["error"] > 0  # garbage on our own IDs: rejected
+    # the loop kept running: every cycle simulated, and the controller is in control at the end
+    with np.load(tmp_path / "plant.npz") as rec:
+        speed = rec["speed"]
+    assert np.all(np.abs(speed[-100:] - 3000.0) < 20.0)
+
+
+@pytest.mark.timeout(120)
+def test_spoofed_commands_with_a_bad_crc_are_never_acted_on(daemons, bus_spec, tmp_path) -> None:
+    # the spoofer sends MCU_CurrentCmd frames of its own (initial values = zero current, bad CRC) at 2 kHz
+    plant, _ctrl, rc = _run_with_rogue(daemons, bus_spec, tmp_path, "spoof", "--count", "4000", "--rate",
+                                       "2000", "--duration", "2.0", "--delay", "2.0")
+    assert rc == 0, daemons.stderr("fault")
+    assert plant["e2e"]["error"] > 500
+    with np.load(tmp_path / "plant.npz") as rec:
+        iq_ref, state = rec["iq_ref"], rec["inv_state"]
+    running = state == 1
+    # while running, every applied command is the controller's (a zero spoof would have shown as iq_ref 0
+    # at 3000 rpm, where holding speed needs ~2 A and the load step ~48 A)
+    assert np.mean(iq_ref[1100:][running[1100:]] > 30.0) > 0.95
