@@ -66,7 +66,7 @@ from typing import Any
 import can
 
 from hil.canbus.codec import DEFAULT_DBC, Codec, Decoded, RxTracker
-from hil.canbus.e2e import COUNTER_MODULO, E2EState
+from hil.canbus.e2e import COUNTER_MODULO, MAX_DELTA_COUNTER, E2EState
 from hil.canlog import read_log
 from hil.clock import Clock, MonotonicClock
 from hil.errors import ConfigError, DbcError, LogError
@@ -465,7 +465,8 @@ def rerun_controller(path: Path | str, controller: Any, *, codec: Codec | None =
     res = RerunResult(log=str(p), controller=getattr(controller, "name", str(controller)),
                       logged_commands=len(logged))
     node = CtrlNode(controller, capacity=len(frames) + 16)
-    tracker = RxTracker(codec, ["INV_Feedback", "VCU_SpeedRequest"], timeouts={"INV_Feedback": 1.0})
+    tracker = RxTracker(codec, ["INV_Feedback", "VCU_SpeedRequest"], timeouts={"INV_Feedback": 1.0},
+                        max_delta_counter=MAX_DELTA_COUNTER)
     enc = codec.encoder(_CMD)
     first_counter = logged[0].dec.counter
     enc.next_counter = first_counter if first_counter is not None else 0

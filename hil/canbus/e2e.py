@@ -57,6 +57,12 @@ def e2e_crc(data_id: int, payload: bytes | bytearray, crc_byte: int) -> int:
     return crc8(payload[:crc_byte] + payload[crc_byte + 1 :], seed)
 
 
+#: MaxDeltaCounter of the rig's receivers (daemons and replay): a frame whose alive counter moved by 1..3 is
+#: valid (the newest data; up to two frames were lost or slots skipped before it); a larger jump is
+#: WRONG_SEQUENCE. :class:`E2EChecker` itself defaults to 1.
+MAX_DELTA_COUNTER = 3
+
+
 class E2EState(IntEnum):
     """Receiver verdict for one message (per frame from :meth:`E2EChecker.check`, overall from ``status``)."""
 

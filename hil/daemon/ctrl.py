@@ -17,7 +17,7 @@ import can
 
 from hil.canbus.bus import open_bus
 from hil.canbus.codec import DEFAULT_DBC, Codec, RxTracker
-from hil.canbus.e2e import E2EState
+from hil.canbus.e2e import MAX_DELTA_COUNTER, E2EState
 from hil.control.base import SpeedController
 from hil.control.node import ControllerState, CtrlNode
 from hil.daemon.common import (BITRATE, DaemonOutputs, RtChoice, Say, Stop, TxCounter,
@@ -57,7 +57,8 @@ class CtrlDaemon:
         self.codec = Codec(settings.dbc or DEFAULT_DBC)
         self.node = CtrlNode(controller)
         timeouts = {"INV_Feedback": settings.fb_timeout_s}
-        self.tracker = RxTracker(self.codec, ["INV_Feedback", "VCU_SpeedRequest"], timeouts=timeouts)
+        self.tracker = RxTracker(self.codec, ["INV_Feedback", "VCU_SpeedRequest"], timeouts=timeouts,
+                                 max_delta_counter=MAX_DELTA_COUNTER)
         c = self.codec
         self.tx_ids = c.tx_ids("CTRL")
         self.tx = TxCounter()

@@ -21,7 +21,7 @@ import can
 
 from hil.canbus.bus import open_bus
 from hil.canbus.codec import DEFAULT_DBC, Codec, RxTracker
-from hil.canbus.e2e import E2EState
+from hil.canbus.e2e import MAX_DELTA_COUNTER, E2EState
 from hil.clock import DeadlineLoop, MonotonicClock
 from hil.config import PlantConfig, Scenario
 from hil.daemon.common import (BITRATE, DaemonOutputs, RtChoice, Say, Stop, TxCounter,
@@ -78,7 +78,8 @@ class PlantDaemon:
         self.node = PlantNode(cfg, scenario)
         PlantNode(cfg, scenario).advance(0)  # load the numba kernel now (~0.2 s), not in the first cycle
         self.tracker = RxTracker(self.codec, ["MCU_CurrentCmd"],
-                                 timeouts={"MCU_CurrentCmd": settings.cmd_timeout_s})
+                                 timeouts={"MCU_CurrentCmd": settings.cmd_timeout_s},
+                                 max_delta_counter=MAX_DELTA_COUNTER)
         c = self.codec
         self.faults = TxFaults(scenario.faults, "plant")
         self.txr: Transmitter | None = None

@@ -523,8 +523,9 @@ def test_lost_feedback_is_skipped_and_reported(tmp_path):
     p = live_log(tmp_path / "lostfb.log", drop_fb=frozenset({300}))
     res = rerun_controller(p, frozen_controller())
     assert res.ok, res.first and res.first.text()
-    # frame 300 never reached the controller; 301 then jumped the counter by 2 (WRONG_SEQUENCE, unanswered)
-    assert len(res.feedback_unseen) == 1 and res.feedback_rejected == 1 and res.answers == 498
+    # frame 300 never reached the controller; 301 then moved the counter by 2, within MaxDeltaCounter
+    # (3): valid, newest data, answered
+    assert len(res.feedback_unseen) == 1 and res.feedback_rejected == 0 and res.answers == 499
     assert "never reached the controller" in res.summary()
     # fed to the re-run anyway, frame 300 would have changed every later command: the skip matters
     frames = load_frames(p)
@@ -540,19 +541,20 @@ def test_lost_answer_is_computed_and_reported(tmp_path):
 
 
 def test_rejected_feedback_does_not_take_a_later_answer_with_the_same_counter(tmp_path):
-    """Skipped plant slots make the counter jump: hil-ctrl rejects every frame after a jump (WRONG_SEQUENCE).
-    Here frames at offsets 3, 5, ..., 15, 18 are rejected and 19 is answered; 19's counter equals 3's
-    (mod 16), and no answer lies between them. The answer belongs to 19, not to the rejected 3."""
+    """Skipped plant slots make the counter jump: hil-ctrl rejects a frame after a jump of more than
+    MaxDeltaCounter (3) as WRONG_SEQUENCE. Here frames at offsets 4, 9, 14, 19 are rejected and 20 is
+    answered; 20's counter equals 4's (mod 16), and no answer lies between them. The answer belongs to 20,
+    not to the rejected 4."""
     base = 100
-    kept = [0, 3, 5, 7, 9, 11, 13, 15, 18, 19]
+    kept = [0, 4, 9, 14, 19, 20]
     not_sent = frozenset(base + i for i in range(20) if i not in kept)
     p = live_log(tmp_path / "skips.log", not_sent=not_sent)
     codec = Codec()
     fbs = [m for m in load_frames(p) if m.arbitration_id == 0x060]
-    assert codec.decode(fbs[base + kept.index(3)]).counter == codec.decode(fbs[base + kept.index(19)]).counter
+    assert codec.decode(fbs[base + kept.index(4)]).counter == codec.decode(fbs[base + kept.index(20)]).counter
     res = rerun_controller(p, frozen_controller())
     assert res.ok, res.first and res.first.text()
-    assert res.feedback_rejected == 8 and res.answers == 500 - len(not_sent) - 8
+    assert res.feedback_rejected == 4 and res.answers == 500 - len(not_sent) - 4
     assert not res.feedback_unseen and not res.answers_lost
 
 
