@@ -9,8 +9,8 @@ sets:
       speed; within that, gains searched for the smallest load-step speed drop (tools/tune_fair.py).
     pi: {kp: 31.79, ki: 1546.0}
     smc-sign: {c: 49.32, k1: 230.9, k3: 2.5, phi: 1.0}
-    smc-sat: {c: 49.32, k1: 46.18, k3: 42.47, phi: 2.0}
-    smc-smdo: {c: 0.4082, k1: 68.79, k3: 158.1, phi: 20.0}
+    smc-sat: {c: 49.32, k1: 184.7, k3: 10.62, phi: 2.0}
+    smc-smdo: {c: 5.322, k1: 106.3, k3: 61.1, phi: 20.0}
     observer: {omega_o: 543.7, phi0: 0.5}
   paper:
     description: >-

@@ -175,13 +175,18 @@ def load_paper_table2(path: Path | None = None) -> list[dict]:
 
 # ----------------------------------------------------------------------------------------- running
 @functools.lru_cache(maxsize=None)
+def _quantisers() -> tuple[object, str]:
+    """The frame quantisers, built once per process (the DBC is parsed once)."""
+    return default_quantisers()
+
+
 def _context() -> tuple[PlantConfig, dict, object, str]:
-    """Per-process: plant config, gain sets, quantisers (built once per worker)."""
+    """Plant config and gain sets (read from config/ on every call), quantisers (once per process)."""
     from hil.config import gain_set, load_plant_config
 
     cfg = load_plant_config()
     gains = {name: gain_set(name)[1] for name in SETS}
-    q, label = default_quantisers()
+    q, label = _quantisers()
     return cfg, gains, q, label
 
 
@@ -656,9 +661,12 @@ def _differences(runs: dict, scens: list[str], ctrls: tuple[str, ...], gains: di
         if d_f is not None:
             txt += f"; the fair PI drops {d_f:.1f} rpm."
         if pd is not None and pr is not None and d_p is not None and r_p is not None:
-            txt += (f" No PI gain pair found reproduces both paper figures at once with our J: the "
-                    f"calibration is the closest (drop off by {100 * (d_p - pd) / pd:+.0f} %, recovery "
-                    f"by {100 * (r_p - pr) / pr:+.0f} %); a lower drop and a faster recovery come together.")
+            off_d, off_r = 100 * (d_p - pd) / pd, 100 * (r_p - pr) / pr
+            if max(abs(off_d), abs(off_r)) > 5:
+                txt += (f" The calibration (a grid search in `tools/tune_fair.py --paper`) found no PI that "
+                        f"gives both paper figures at once with our J; this is the closest (drop off by "
+                        f"{off_d:+.0f} %, recovery by {off_r:+.0f} %): in our PI gain map a larger drop comes "
+                        "with a slower recovery, the paper's pair (large drop, quick recovery) is not on it.")
         add(txt)
     # fair comparison
     if "pi" in ctrls and "smc-smdo" in ctrls and "paper-load-step" in scens:
@@ -748,4 +756,4 @@ def _drift_note(runs: dict, scens: list[str], ctrls: tuple[str, ...], f: dict) -
 
 
 def _q_note() -> str:
-    return _context()[3]
+    return _quantisers()[1]

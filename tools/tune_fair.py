@@ -10,10 +10,11 @@ searched for the smallest speed drop on `paper-load-step` (from hil.sim.simulate
 frame quantisation as the daemons). Extras every candidate must meet:
 
 - the rise time on `paper-speed-step` stays within 5 % of the torque-envelope limit (hard);
-- the overshoot on `paper-speed-step` is <= 5 % (hard when some candidate meets it, else minimised);
+- the overshoot on `paper-speed-step` is <= 5 % (hard when some candidate meets it, else not applied);
 - no limit cycle: peak-to-peak iq over the last 0.2 s of `paper-load-step` <= 2 A;
-- settled before the load step: mean |speed error| over the 0.2 s before it <= 0.25 rpm, two steps of the speed frame (else the "drop"
-  measures a transient that has not died out, and can even come out negative).
+- settled before the load step: mean |speed error| over the 0.2 s before it <= 0.25 rpm, two steps of
+  the speed frame (else the "drop" measures a transient that has not died out, and can even come out
+  negative; it also rules out the slow creeping mode that a tiny surface integral leaves with the SMDO).
 
 Search, per controller: the linear loop depends on two or three numbers, so the tool walks a grid of the
 loop's *shape* and, for each shape, bisects the overall gain up to the Ms bound (Ms rises with gain); the
@@ -23,7 +24,8 @@ candidates are simulated and the best one is refined on a finer grid around it.
 - SMC (sat, smc-smdo): inside the boundary layer u = (c*e + k1*s)/a0 + (k3/phi)*s = c/a0*e + h*s with
   h = k1/a0 + k3/phi, so the linear loop depends on c (shape) and h (gain) only; with the SMDO, wo is a
   second shape parameter. The split of h between k1 and k3/phi and the layer widths phi, phi0 only act
-  outside the layers: chosen afterwards as the *smallest* layers whose drop is within 1 % of the best.
+  outside the layers: chosen afterwards as the *smallest* layers whose drop is within 1 % of the best,
+  then the smallest switching gain k3 among those.
 
 Ranking: the smallest drop wins, but drops within 1 % of the best count as a tie, broken by the faster
 recovery (within the Ms bound the drop is set by the proportional action and hardly moves with the
@@ -305,8 +307,8 @@ class Tuner:
             return lin
         best = min(r.drop for r in feas)
         near = [r for r in feas if r.drop <= best + DROP_TIE * abs(best)]
-        # smallest layers first (most sliding-mode-like), then the larger switching share
-        chosen = min(near, key=lambda r: (r.extra["phi"] * (r.extra["phi0"] or 1.0), -r.extra["frac"]))
+        # smallest layers first (most sliding-mode-like), then the smallest switching gain k3
+        chosen = min(near, key=lambda r: (r.extra["phi"] * (r.extra["phi0"] or 1.0), r.extra["frac"]))
         self.log(f"{name:8s} layers: {self.line(chosen)}")
         return chosen
 
