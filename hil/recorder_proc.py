@@ -33,7 +33,8 @@ _HDR = 4  # int64 header: write count, closed flag, child ready, child done
 
 class RecorderProcess:
     def __init__(self, *, signals: Sequence[str], recording_id: str, rrd_path: Path | None = None,
-                 connect: str | None = None, blueprint: bool = True, capacity: int = 1 << 16) -> None:
+                 connect: str | None = None, blueprint: bool = True, capacity: int = 1 << 16,
+                 decimation: dict[str, int] | None = None) -> None:
         from hil.telemetry import SIGNALS
 
         unknown = [s for s in signals if s not in SIGNALS]
@@ -52,7 +53,7 @@ class RecorderProcess:
         ctx = mp.get_context("spawn")
         self._proc = ctx.Process(target=_child_main, name="hil-recorder", daemon=False, args=(
             self._shm.name, self.signals, capacity, recording_id, str(rrd_path) if rrd_path else None,
-            connect, blueprint, self._events, os.getpid()))
+            connect, blueprint, self._events, os.getpid(), decimation))
         self._proc.start()
         self._closed = False
         deadline = time.monotonic() + 60.0
@@ -98,7 +99,7 @@ class RecorderProcess:
 
 def _child_main(shm_name: str, signals: tuple[str, ...], capacity: int, recording_id: str,
                 rrd_path: str | None, connect: str | None, blueprint: bool, events: Any,
-                parent_pid: int) -> None:
+                parent_pid: int, decimation: dict[str, int] | None = None) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when we stop
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     from hil.telemetry import Recorder
@@ -108,7 +109,7 @@ def _child_main(shm_name: str, signals: tuple[str, ...], capacity: int, recordin
     hdr = np.ndarray((_HDR,), dtype=np.int64, buffer=shm.buf)
     ring = np.ndarray((capacity, width), dtype=np.float64, buffer=shm.buf, offset=8 * _HDR)
     rec = Recorder(signals=signals, recording_id=recording_id, rrd_path=Path(rrd_path) if rrd_path else None,
-                   connect=connect, blueprint=blueprint)
+                   connect=connect, blueprint=blueprint, decimation=decimation)
     hdr[2] = 1
     done = 0
     try:

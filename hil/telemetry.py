@@ -101,6 +101,7 @@ from hil.errors import RecordingError
 __all__ = [
     "GROUPS",
     "SIGNALS",
+    "SLOW_GROUPS",
     "TIMELINE",
     "EVENTS_ENTITY",
     "Recorder",
@@ -129,6 +130,12 @@ GROUPS: dict[str, tuple[str, ...]] = {
     "e2e/plant": ("state", "errors"),
     "e2e/ctrl": ("state", "errors"),
 }
+
+#: The daemons' ``decimation``: groups recorded at a tenth of the loop rate (every 10th row, the 10 ms rate
+#: of their CAN frames). Each entity costs ~0.9 MB/min of time column at 1 kHz; decimating these keeps a run
+#: near 10 MB/min. Producers that care about peaks (timing) log the maximum of the last 10 rows in the kept row.
+SLOW_GROUPS: dict[str, int] = {"vehicle": 10, "inverter": 10, "timing/plant": 10, "timing/ctrl": 10,
+                              "e2e/plant": 10, "e2e/ctrl": 10}
 
 #: Every valid flat signal name, ``"group/signal"``.
 SIGNALS: tuple[str, ...] = tuple(f"{g}/{s}" for g, sigs in GROUPS.items() for s in sigs)
@@ -192,6 +199,15 @@ def _in_background_thread(fn, *args):
 def _split(name: str) -> tuple[str, str]:
     group, _, signal = name.rpartition("/")
     return group, signal
+
+
+def _group_of(entity: str) -> str:
+    """The GROUPS key of an entity path ``/group`` or ``/group/signal``."""
+    path = entity.lstrip("/")
+    for g in GROUPS:
+        if path == g or path.startswith(g + "/") and path[len(g) + 1:] in GROUPS[g]:
+            return g
+    return path
 
 
 def _plan(signals: Sequence[str]) -> list[tuple[str, np.ndarray, tuple[str, ...]]]:
@@ -459,9 +475,14 @@ class Recorder:
         connect: str | None = None,
         flush_period_s: float = 0.5,
         blueprint: bool = True,
+        decimation: dict[str, int] | None = None,
     ) -> None:
         self._closed = True  # until fully constructed (close() and log() are then no-ops)
         self._plan = _plan(signals)
+        self.decimation = dict(decimation or {})
+        bad = [g for g, f in self.decimation.items() if g not in GROUPS or int(f) != f or f < 1]
+        if bad:
+            raise ValueError(f"decimation: unknown group or factor for {bad}")
         self.signals: tuple[str, ...] = tuple(signals)
         if not (flush_period_s > 0):
             raise ValueError(f"flush_period_s must be > 0, got {flush_period_s!r}")
@@ -624,11 +645,23 @@ class Recorder:
         log.error("%s: %s", where, msg)
 
     def _send_rows(self, t: np.ndarray, v: np.ndarray, yield_gil: bool) -> None:
-        n = len(t)
-        ns = np.rint(t * 1e9).astype(np.int64)
-        index = rr.TimeColumn(TIMELINE, duration=ns.view("timedelta64[ns]"))
+        n_all = len(t)
+        ns_all = np.rint(t * 1e9).astype(np.int64)
+        full_index = rr.TimeColumn(TIMELINE, duration=ns_all.view("timedelta64[ns]"))
+        rows = self.rows_sent + np.arange(n_all)
         batch = []
+        v_all = v
         for ent, idx, names in self._plan:
+            factor = self.decimation.get(_group_of(ent), 1)
+            if factor > 1:
+                keep = rows % factor == 0
+                if not keep.any():
+                    continue
+                v = v_all[keep]
+                n = len(v)
+                index = rr.TimeColumn(TIMELINE, duration=ns_all[keep].view("timedelta64[ns]"))
+            else:
+                v, n, index = v_all, n_all, full_index
             # Each step holds the GIL for ~30-300 µs; a short real sleep in between lets a waiting control loop
             # take the GIL (after sleep(0) this thread may well take it straight back).
             if yield_gil:
@@ -643,7 +676,7 @@ class Recorder:
             if self._rec is not None:
                 self._rec.send_columns(ent, indexes=[index], columns=cols)
             batch.append((ent, index, cols))
-        self.rows_sent += n
+        self.rows_sent += n_all
         if self._viewer is not None:
             self._viewer.submit(batch)
 

@@ -175,9 +175,11 @@ def open_outputs(out: DaemonOutputs, signals: tuple[str, ...], *, blueprint: boo
         log = CanLogWriter(out.can_log)
     if out.rrd is not None or out.rerun_connect is not None:
         from hil.recorder_proc import RecorderProcess
+        from hil.telemetry import SLOW_GROUPS
 
         rec = RecorderProcess(signals=signals, recording_id=out.recording_id or str(uuid.uuid4()),
-                              rrd_path=out.rrd, connect=out.rerun_connect, blueprint=blueprint)
+                              rrd_path=out.rrd, connect=out.rerun_connect, blueprint=blueprint,
+                              decimation=SLOW_GROUPS)
     return rec, log
 
 

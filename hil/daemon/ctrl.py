@@ -83,6 +83,8 @@ class CtrlDaemon:
         self.t_start = 0.0
         self.late_last = 0.0
         self.compute_last = 0.0
+        self.block_max = [0.0, 0.0]
+        self.rec_rows = 0
 
     def _open(self) -> None:
         out = self.s.outputs
@@ -145,9 +147,16 @@ class CtrlDaemon:
         self.lateness.add(self.late_last)
         self.compute.add(self.compute_last)
         if self.rec is not None:
+            # timing is recorded every 10th row (telemetry.SLOW_GROUPS): carry the block's peaks
+            m = self.block_max
+            m[0] = max(m[0], self.late_last)
+            m[1] = max(m[1], self.compute_last)
             self.rec.log(self._t_sim(), (
-                self.node.last_d_hat, self.node.last_sliding, self.late_last, self.compute_last, 0.0,
-                self.late_last, float(self.status_misses), float(state), float(self.e2e_errors)))
+                self.node.last_d_hat, self.node.last_sliding, m[0], m[1], 0.0,
+                m[0], float(self.status_misses), float(state), float(self.e2e_errors)))
+            if self.rec_rows % 10 == 0:
+                m[:] = [0.0, 0.0]
+            self.rec_rows += 1
 
     def _track_cycle(self, counter: int, now: float) -> None:
         """Which plant cycle k a feedback frame belongs to.

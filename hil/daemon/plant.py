@@ -115,6 +115,7 @@ class PlantDaemon:
         self.age_last = 0.0
         self.late_last = 0.0
         self.compute_last = 0.0
+        self.block_max = [0.0, 0.0, 0.0, 0.0]  # lateness, compute, round trip, frame age since the last kept row
 
     # ------------------------------------------------------------------------------------------ set-up
     def _open(self) -> None:
@@ -261,14 +262,21 @@ class PlantDaemon:
         r = node.record
         if self.rec is not None:
             loop = self.loop
+            # timing is recorded every 10th cycle (telemetry.SLOW_GROUPS): carry the block's peaks
+            m = self.block_max
+            m[0] = max(m[0], self.late_last)
+            m[1] = max(m[1], self.compute_last)
+            m[2] = max(m[2], self.rt_last)
+            m[3] = max(m[3], self.age_last)
             self.rec.log(r["t"][k], (
                 r["speed"][k], r["speed_ref"][k], r["iq"][k], r["id"][k], r["iq_ref"][k], r["id_ref"][k],
                 r["torque"][k], r["load_torque"][k], r["d_true"][k], r["vehicle_speed"][k], r["grade"][k],
                 node.plant.p[7] * math.sqrt(3.0), float(node.state),
-                self.late_last, self.compute_last,
-                self.rt_last, self.age_last, float(loop.misses if loop else 0),
+                m[0], m[1], m[2], m[3], float(loop.misses if loop else 0),
                 float(self.tracker.status("MCU_CurrentCmd", time.monotonic())),
                 float(self.cmd_e2e_errors)))
+            if k % 10 == 0:
+                m[:] = [0.0, 0.0, 0.0, 0.0]
 
     # ------------------------------------------------------------------------------------------ loops
     def _run_realtime(self) -> None:
