@@ -119,6 +119,56 @@ def realtime_run(new_bus_spec, tmp_path_factory, scenario) -> Callable[[int], Bu
     return get
 
 
+REALTIME_ATTEMPTS = 4
+MAX_MISSED_SLOTS = 0.02  # a run whose plant skipped more of its slots than this did not hold real time
+
+
+def realtime_trouble(run: BusRun) -> list[str]:
+    """Why a real-time run did not hold real time (empty: it did).
+
+    It did not if a supervisor tripped -- the plant went SAFE (no command for 5 ms) or the controller went
+    through FAULT and back (no feedback for 5 ms) -- or if the plant skipped more than MAX_MISSED_SLOTS of its
+    cycles. That happens when the VM is paused or the CPU is shared with other real-time work; such a run
+    is not the closed loop the metrics and the frame periods describe any more.
+    """
+    plant, ctrl = run.stats("plant"), run.stats("ctrl")
+    why = []
+    if plant["safe_state_entries_s"]:
+        why.append(f"plant SAFE at t = {plant['safe_state_entries_s']} s")
+    # the controller always faults once at the very end, when the plant stops; a recovery means mid-run
+    if ctrl["recoveries_s"]:
+        why.append(f"controller FAULT and back {len(ctrl['recoveries_s'])} time(s)")
+    cycles = max(1, plant["cycles"])
+    if plant["deadline_misses"] > MAX_MISSED_SLOTS * cycles:
+        why.append(f"plant skipped {plant['deadline_misses']} of {cycles} slots")
+    return why
+
+
+def run_summary(run: BusRun) -> str:
+    t = run.result["timing"]
+    return (f"{run.out.name}: {'; '.join(realtime_trouble(run)) or 'held real time'} "
+            f"(deadline misses {t['deadline_misses']}, frames lost {t['frames_lost']}, "
+            f"round trip max {t['round_trip_us']['max']} us)")
+
+
+@pytest.fixture(scope="session")
+def held_realtime_run(realtime_run) -> Callable[[], BusRun]:
+    """The first of up to REALTIME_ATTEMPTS real-time runs that held real time (see realtime_trouble);
+    fails the test, with every attempt's account, when none did."""
+    def get() -> BusRun:
+        attempts = []
+        for i in range(REALTIME_ATTEMPTS):
+            run = realtime_run(i)
+            attempts.append(run)
+            if not realtime_trouble(run):
+                return run
+        pytest.fail(f"none of {REALTIME_ATTEMPTS} real-time runs held real time, so none shows the closed "
+                    f"loop this test is about (is other real-time work sharing the CPU?):\n"
+                    + "\n".join(run_summary(r) for r in attempts), pytrace=False)
+
+    return get
+
+
 class Daemons:
     """Start ``python -m hil.cli.<name>`` processes; :meth:`cleanup` kills what is left."""
 

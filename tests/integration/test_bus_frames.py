@@ -135,8 +135,8 @@ def test_realtime_frames_decode_with_valid_crcs(realtime_run, dbc):
     assert not repeats, f"repeated alive counters (stale frames sent again): {repeats}"
 
 
-def test_realtime_periods_match_gen_msg_cycle_time(realtime_run, dbc):
-    run = realtime_run(0)
+def test_realtime_periods_match_gen_msg_cycle_time(held_realtime_run, dbc):
+    run = held_realtime_run()
     stamps: dict[int, list[float]] = defaultdict(list)
     for frame in read_log(run.can_log):
         stamps[frame.arbitration_id].append(frame.timestamp)
@@ -155,5 +155,6 @@ def test_realtime_periods_match_gen_msg_cycle_time(realtime_run, dbc):
         report.append(f"{msg.name} {med * 1e3:.4f}/{msg.cycle_time} ms")
         if abs(med - period) > PERIOD_TOL * period:
             off.append(msg.name)
+    print("median inter-arrival / GenMsgCycleTime: " + ", ".join(report))
     assert not off, (f"median inter-arrival off GenMsgCycleTime by more than {PERIOD_TOL:.0%}: {off}; "
                      f"all: {', '.join(report)}")

@@ -4,12 +4,11 @@ In real time each daemon runs on its own wall clock, so wake-up jitter moves som
 the metrics differ slightly from the lock-step simulation; the tolerances below bound that difference
 (figures behind them in ``TOLERANCES``).
 
-A run in which the machine did not hold real time at all -- a supervisor tripped: the plant went SAFE (no
-command for 5 ms) or the controller went through FAULT and back (no feedback for 5 ms), which happens when
-the VM is paused or the CPU is shared with other real-time work -- is not a closed-loop run any more; its
-metrics say nothing about the control code. Such a run is repeated, up to ``MAX_ATTEMPTS`` runs in all;
-the test fails if none held real time, and says why. The timing figures themselves are not judged here
-(they belong to benchmarks); only the shape of the ``timing`` report is.
+The comparison uses a run that held real time (``held_realtime_run``: up to four runs, the first without a
+tripped supervisor or many skipped slots; see ``realtime_trouble`` in conftest.py) -- a run during which the
+VM was paused or the CPU was shared with other real-time work is not the closed loop these metrics
+describe. The timing figures themselves are not judged here (they belong to benchmarks); only the shape of
+the ``timing`` report is.
 """
 
 from __future__ import annotations
@@ -19,55 +18,30 @@ import math
 
 import pytest
 
+from tests.integration.conftest import run_summary
+
 pytestmark = [pytest.mark.bus, pytest.mark.timeout(110)]
 
-MAX_ATTEMPTS = 3
-
 # metric: allowed |real time - sim| as (absolute, relative to the sim value); the larger of the two applies.
-# The observer metrics (estimation_delay_s, estimation_error_nm) are left out: the controller's record drifts
-# off the plant's cycle grid by one cycle per skipped plant slot (see test_bus_silence.py,
-# test_controller_record_stays_on_the_plant_cycle_grid), which moves d_hat in time in the merged signals.
+# Measured (smc-smdo, paper-load-step, 2 vCPU VM shared with other jobs, 13 runs that held real time):
+# |speed drop - sim| <= 0.045 rpm, rise time and estimation delay identical, recovery within 1 ms,
+# overshoot within 0.04 %, steady-state error within 0.06 rpm, estimation error within 0.016 N*m.
+# The tolerances leave room for a few more skipped slots near the load step than seen in those runs.
 TOLERANCES: dict[str, tuple[float, float]] = {
     "speed_drop_rpm": (3.0, 0.15),
     "rise_time_s": (0.005, 0.0),
     "recovery_time_s": (0.020, 0.0),
     "overshoot_pct": (0.5, 0.0),
     "steady_state_error_rpm": (0.5, 0.0),
+    "estimation_delay_s": (0.005, 0.0),
+    "estimation_error_nm": (0.2, 0.0),
 }
 
 
-def supervision_trips(run) -> list[str]:
-    """Why this run did not hold real time (empty: it did)."""
-    plant, ctrl = run.stats("plant"), run.stats("ctrl")
-    why = []
-    if plant["safe_state_entries_s"]:
-        why.append(f"plant SAFE at t = {plant['safe_state_entries_s']} s")
-    # the controller always faults once at the very end, when the plant stops; a recovery means mid-run
-    if ctrl["recoveries_s"]:
-        why.append(f"controller FAULT and back {len(ctrl['recoveries_s'])} time(s)")
-    return why
-
-
-def _summary(run) -> str:
-    t = run.result["timing"]
-    return (f"{run.out.name}: {'; '.join(supervision_trips(run)) or 'held real time'} "
-            f"(deadline misses {t['deadline_misses']}, frames lost {t['frames_lost']}, "
-            f"round trip max {t['round_trip_us']['max']} us)")
-
-
-def test_realtime_metrics_match_sim(realtime_run, sim_reference):
+def test_realtime_metrics_match_sim(held_realtime_run, sim_reference):
     _, sim = sim_reference("smc-smdo")
-    attempts = []
-    for i in range(MAX_ATTEMPTS):
-        run = realtime_run(i)
-        attempts.append(run)
-        assert run.result["mode"] == "realtime"
-        if not supervision_trips(run):
-            break
-    else:
-        pytest.fail(f"no run of {MAX_ATTEMPTS} held real time, so none is a closed-loop run to compare with "
-                    f"hil sim (is other real-time work sharing the CPU?):\n"
-                    + "\n".join(_summary(r) for r in attempts), pytrace=False)
+    run = held_realtime_run()
+    assert run.result["mode"] == "realtime"
     got = run.result["metrics"]
     report, off = [], []
     for key, (abs_tol, rel_tol) in TOLERANCES.items():
@@ -81,7 +55,7 @@ def test_realtime_metrics_match_sim(realtime_run, sim_reference):
         if not abs(val - ref) <= tol:
             off.append(f"{key}: {val} in real time, {ref} in hil sim (allowed +-{tol:g})")
     print("; ".join(report))
-    assert not off, "real-time metrics off hil sim:\n" + "\n".join(off) + "\n" + _summary(run)
+    assert not off, "real-time metrics off hil sim:\n" + "\n".join(off) + "\n" + run_summary(run)
 
 
 def _check_stat(d, name: str) -> None:
