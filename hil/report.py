@@ -244,7 +244,8 @@ def loop_margins(cfg: PlantConfig, gains: dict, controllers: tuple[str, ...]) ->
             ms, w_ms = lp.ms()
             ms_speed = loop(ctrl, g, cfg, break_at="speed").ms()[0]
             mg = lp.margins() if lp.stable else {}
-            out[set_name][ctrl] = {"ms": _num(ms), "ms_freq_rad_s": _num(w_ms), "ms_speed_break": _num(ms_speed),
+            out[set_name][ctrl] = {"ms": _num(ms), "ms_freq_rad_s": _num(w_ms),
+                                   "ms_speed_break": _num(ms_speed),
                                    "gain_margin": _num(mg.get("gain_margin")),
                                    "phase_margin_deg": _num(mg.get("phase_margin_deg")),
                                    "crossover_rad_s": _num(mg.get("crossover_w")),
@@ -422,7 +423,10 @@ def write_report(out_dir: Path, progress: bool = True, *, scenarios: list[str] |
     t_start = time.perf_counter()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    scens = list(scenarios) if scenarios is not None else [s for s in scenario_names() if s.startswith("paper-")]
+    if scenarios is None:
+        scens = [s for s in scenario_names() if s.startswith("paper-")]
+    else:
+        scens = list(scenarios)
     ctrls = tuple(controllers) if controllers is not None else CONTROLLERS
     for c in ctrls:
         if c not in CONTROLLERS:
@@ -505,7 +509,8 @@ def _markdown(runs: dict, scens: list[str], ctrls: tuple[str, ...], gains: dict,
         for ctrl in ("pi", "smc-smdo"):
             cells.append(_fmt(row["paper"].get(ctrl), unit))
             for s in SETS:
-                cells.append(_show(runs, s, sc, ctrl, m, unit) if ctrl in ctrls and sc in scens else "(not run)")
+                ran = ctrl in ctrls and sc in scens
+                cells.append(_show(runs, s, sc, ctrl, m, unit) if ran else "(not run)")
         add(f"| {row['label']} [{unit}] | `{sc}` | " + " | ".join(cells) + " |")
     add("")
 
@@ -600,7 +605,8 @@ def _markdown(runs: dict, scens: list[str], ctrls: tuple[str, ...], gains: dict,
     add("## Appendix: every scenario × controller × metric\n")
     for sc in scens:
         scenario = load_scenario(sc)
-        keys = [k for k in METRIC_KEYS if any(_metric(runs, s, sc, c, k) is not None for s in SETS for c in ctrls)]
+        keys = [k for k in METRIC_KEYS
+                if any(_metric(runs, s, sc, c, k) is not None for s in SETS for c in ctrls)]
         add(f"### `{sc}` — {scenario.description.strip()}\n")
         add("| controller | set | " + " | ".join(keys) + " |")
         add("|---|---|" + "---:|" * len(keys))
@@ -649,8 +655,8 @@ def _differences(runs: dict, scens: list[str], ctrls: tuple[str, ...], gains: di
         d_f = _metric(runs, "fair", ls, "pi", "speed_drop_rpm")
         wc_p, wc_f = margins["paper"]["pi"]["crossover_rad_s"], margins["fair"]["pi"]["crossover_rad_s"]
         pd, pr = paper_val.get(("speed_drop_rpm", "pi")), paper_val.get(("recovery_time_s", "pi"))
-        txt = (f"- **The paper's PI numbers need a strongly detuned PI.** Our paper-style PI (kp = {pp.kp:g}, "
-               f"ki = {pp.ki:g}) is calibrated to the paper's PI figures")
+        txt = (f"- **The paper's PI numbers need a strongly detuned PI.** Our paper-style PI "
+               f"(kp = {pp.kp:g}, ki = {pp.ki:g}) is calibrated to the paper's PI figures")
         if pd is not None and pr is not None:
             txt += f" ({pd:g} rpm, {pr:g} s)"
         if d_p is not None:
@@ -665,8 +671,9 @@ def _differences(runs: dict, scens: list[str], ctrls: tuple[str, ...], gains: di
             if max(abs(off_d), abs(off_r)) > 5:
                 txt += (f" The calibration (a grid search in `tools/tune_fair.py --paper`) found no PI that "
                         f"gives both paper figures at once with our J; this is the closest (drop off by "
-                        f"{off_d:+.0f} %, recovery by {off_r:+.0f} %): in our PI gain map a larger drop comes "
-                        "with a slower recovery, the paper's pair (large drop, quick recovery) is not on it.")
+                        f"{off_d:+.0f} %, recovery by {off_r:+.0f} %): in our PI gain map a larger drop "
+                        "comes with a slower recovery, the paper's pair (large drop, quick recovery) is "
+                        "not on it.")
         add(txt)
     # fair comparison
     if "pi" in ctrls and "smc-smdo" in ctrls and "paper-load-step" in scens:
@@ -689,13 +696,19 @@ def _differences(runs: dict, scens: list[str], ctrls: tuple[str, ...], gains: di
             txt += (f"Under equal robustness (every loop Ms ≤ 1.6) the PI drops {dpf:.1f} rpm and "
                     f"SMC–SMDO {dsf:.1f} rpm ({dpf - dsf:.1f} rpm or {100 * (dpf - dsf) / dpf:.0f} % less); "
                     f"recovery {_fmt(rpf, 's')} s vs {_fmt(rsf, 's')} s. All fair drops: "
-                    + ", ".join(f"{CTRL_LABEL[c]} {v:.1f} rpm" for c, v in best_other.items() if v is not None)
-                    + f". The gap is two orders of magnitude smaller than the paper-style one. What is left "
-                    "comes from the observer's extra degree of freedom (with the measured iq it is a "
-                    "higher-order controller; the fair search drives its surface integral down to c = "
-                    f"{gains['fair'].smc_smdo.c:.3g} 1/s, so the integral action is the observer's), not from "
-                    "sliding-mode switching: inside its boundary layer SMC (sat) is a PI, and it lands where "
-                    "the PI does.")
+                    + ", ".join(f"{CTRL_LABEL[c]} {v:.1f} rpm" for c, v in best_other.items()
+                                if v is not None)
+                    + ".")
+            if None not in (dpp, dsp) and dpf - dsf > 0:
+                txt += (f" The fair gap ({dpf - dsf:.1f} rpm) is {(dpp - dsp) / (dpf - dsf):.0f}× smaller "
+                        f"than the paper-style one ({dpp - dsp:.0f} rpm).")
+            c_smdo = gains["fair"].smc_smdo.c
+            c_sat = gains["fair"].smc_sat.c
+            txt += (" What is left comes from the observer's extra degree of freedom (with the measured iq "
+                    "it makes a higher-order controller; the fair search drives its surface integral down "
+                    f"to c = {c_smdo:.3g} 1/s against {c_sat:.3g} 1/s for SMC (sat), so most of the integral "
+                    "action is the observer's), not from sliding-mode switching: inside its boundary layer "
+                    "SMC (sat) is a PI, and it lands where the PI does.")
         add(txt)
     # the sign trap
     if "smc-sign" in ctrls and "paper-load-step" in scens:
@@ -715,7 +728,8 @@ def _differences(runs: dict, scens: list[str], ctrls: tuple[str, ...], gains: di
         add("- **SMC (sign) and the fixed switching gain.** With a load above k3·Kt the switching term stays "
             "at its limit and the integral surface s = e + c∫e does not return to zero: no sliding, no "
             "chattering under load, the linear part carries the load (" + "; ".join(parts) + "). At no load "
-            "(speed-step run) the sign term does switch; its iq ripple there is in the appendix.")
+            "(speed-step run) the sign term does switch: see the no-load iq-ripple row of section 2 and "
+            "Fig. 5.")
     drift = _drift_note(runs, scens, ctrls, f)
     if drift:
         add(drift)
@@ -749,9 +763,9 @@ def _drift_note(runs: dict, scens: list[str], ctrls: tuple[str, ...], f: dict) -
     got_txt = ", ".join(f"{SET_LABEL[s]} {_fmt(v)} N·m" for s, v in zip(SETS, got))
     return (f"- **Disturbance estimate on the drifted machine.** The SMDO estimates the *lumped* "
             f"disturbance of its nominal model, J0·(a0·iq − ω̇); with the flux at {flux:g} Wb instead of "
-            f"{flux0:g} Wb the machine makes {flux / flux0:.0%} of the torque the model assumes, so in steady "
-            f"state the estimate exceeds load + friction ({d_true:.1f} N·m) by (λ0/λ − 1)·{d_true:.1f} = "
-            f"{expected:.2f} N·m. Measured: {got_txt}. That is the observer doing its job (the speed "
+            f"{flux0:g} Wb the machine makes {flux / flux0:.0%} of the torque the model assumes, so in "
+            f"steady state the estimate exceeds load + friction ({d_true:.1f} N·m) by "
+            f"(λ0/λ − 1)·{d_true:.1f} = {expected:.2f} N·m. Measured: {got_txt}. That is the observer doing its job (the speed "
             "still holds); it is not an estimation fault.")
 
 

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Benchmark the plant: µs per 20 kHz substep, the real-time factor of `hil sim`, and the same plant cycle in C.
+"""Benchmark the plant: µs per 20 kHz substep, the real-time factor of `hil sim`, the same cycle in C.
 
 Usage: ``python tools/bench_plant.py [--cycles 20000] [--repeat 15] [--no-c]``
 
@@ -7,7 +7,8 @@ Rows printed:
 
 - ``numba compile (cold)``: first ``Plant.step_cycle`` in a fresh process with an empty numba cache
   (``NUMBA_CACHE_DIR`` pointed at a temporary directory), i.e. what a first run on a new machine pays;
-  ``numba cache load``: the same with the project's warm cache. Both exclude the interpreter start and imports.
+  ``numba cache load``: the same with the project's warm cache. Both exclude the interpreter start and
+  the imports.
 - ``Plant.step_cycle``: the Python wrapper + numba kernel, as ``hil sim`` and the plant daemon call it,
   ``--cycles`` cycles of a closed speed loop (a P controller in Python), divided by the substeps per cycle
   (20 = 10 current-loop steps x 2 exact electrical substeps at the defaults).
@@ -307,7 +308,8 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="bench-plant-") as tmp:
         cold = [first_call_s(str(Path(tmp) / f"cache{i}")) for i in range(3)]
         warm = [first_call_s(None) for _ in range(3)]
-    rows.append(("numba compile (cold cache)", f"{statistics.median(cold):.2f} s", "median of 3 fresh processes"))
+    rows.append(("numba compile (cold cache)", f"{statistics.median(cold):.2f} s",
+                 "median of 3 fresh processes"))
     rows.append(("numba cache load (warm)", f"{1e3 * statistics.median(warm):.1f} ms", "median of 3"))
 
     p_loop_python(200)  # warm
@@ -333,7 +335,8 @@ def main(argv: list[str] | None = None) -> int:
             from hil.plant.system import X_E_IN, X_ID, X_IQ, X_W
 
             ref = [x_nb[X_W], x_nb[X_IQ], x_nb[X_ID], x_nb[X_E_IN]]
-            dev = max(abs(a - b) / max(abs(b), 1e-12) for a, b in zip(state[:2] + state[3:], ref[:2] + ref[3:]))
+            pairs = zip(state[:2] + state[3:], ref[:2] + ref[3:])  # id (~0) left out of the relative check
+            dev = max(abs(a - b) / max(abs(b), 1e-12) for a, b in pairs)
             rows.append(("C (gcc -O2), same cycle", f"{us_c:.3f} µs/substep",
                          f"best of {args.repeat} (mean {1e6 * mean / (args.cycles * n_sub):.3f}); "
                          f"numba kernel / C = {statistics.median(us_k) / us_c:.2f}x, "

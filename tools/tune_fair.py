@@ -183,7 +183,8 @@ class Tuner:
 
     def line(self, r: Result) -> str:
         return (f"Ms {r.ms:5.3f}  drop {fmt(r.drop, '7.2f')} rpm  rec {fmt(r.recovery, '6.3f')} s  "
-                f"rise {fmt(r.rise, '5.3f')} s  os {fmt(r.overshoot, '5.2f')} %  ripple {fmt(r.ripple, '5.2f')} A"
+                f"rise {fmt(r.rise, '5.3f')} s  os {fmt(r.overshoot, '5.2f')} %  "
+                f"ripple {fmt(r.ripple, '5.2f')} A"
                 f"  {r.note}")
 
     def scan(self, name: str, shapes: list, make_family, lo: float, hi: float) -> list[Result]:
@@ -229,7 +230,8 @@ class Tuner:
             else:
                 grid = [x for x in np.geomspace(shape / 1.5, shape * 1.5, 7) if x != shape]
             res = res + self.scan(name, grid, family, lo, hi)
-            self.log(f"{name}: refined around {fmt_shape(shape)} -> {fmt_shape(self.pick(res).extra['shape'])}")
+            now = fmt_shape(self.pick(res).extra["shape"])
+            self.log(f"{name}: refined around {fmt_shape(shape)} -> {now}")
         return self.pick(res)
 
     # ------------------------------------------------------------------ SMC
