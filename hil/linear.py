@@ -27,7 +27,9 @@ What is modelled (everything discrete, sample time T = 1 / cycle_hz = 1 ms):
   plant input, ``L = -K(z) G(z)`` with ``u = K y``: the only point every feedback path goes through, so the
   loop is scalar there and the sensitivity ``S = 1/(1 + L)`` is exactly the input sensitivity of the
   multivariable loop. ``break_at="speed"`` breaks at the measured speed instead, with the iq path closed:
-  ``L = -K_w G_w / (1 - K_i G_i)``. For PI / SMC (no iq feedback) both are the same.
+  ``L = -K_w G_w / (1 - K_i G_i)``. For PI / SMC (no iq feedback) both are the same; for the SMC-SMDO
+  the speed break is usually the larger, and the fair gain set bounds the larger of the two
+  (:func:`worst_ms`).
 
 Ms = max over 0 < theta <= pi of |S(e^{j theta})|, on a dense log grid refined around the peak. A loop
 whose closed loop is unstable (spectral radius >= 1) has ``Ms = inf``.
