@@ -1,9 +1,10 @@
 """Fixtures for the cross-process bus tests: runs of the daemon pair, the in-process reference, the DBC.
 
 Runs are expensive (2-5 s each), so the ones several tests read are made once per session and cached:
-``lockstep_run(controller)`` and ``realtime_run(attempt)`` (``hil run`` through :func:`hil.runner.run`, each on
-a bus of its own). ``daemons`` starts ``hil-plant``/``hil-ctrl`` processes directly and kills whatever is
-still running when the test ends, so no process outlives its test (not even after a timeout).
+``lockstep_run(controller)`` and ``realtime_run(attempt)`` (``hil run`` through :func:`hil.runner.run`,
+each on a bus of its own); ``held_realtime_run()`` is the first real-time run that held real time. ``daemons``
+starts ``hil-plant``/``hil-ctrl`` processes directly and kills whatever is still running when the test ends,
+so no process outlives its test (not even after a timeout).
 """
 
 from __future__ import annotations

@@ -60,7 +60,8 @@ def check_frames(log_path, dbc):
     for frame in read_log(log_path):
         n += 1
         where = f"frame {n} ({frame.timestamp:.6f} {frame.arbitration_id:03X}#{bytes(frame.data).hex()})"
-        assert not (frame.is_extended_id or frame.is_remote_frame or frame.is_error_frame or frame.is_fd), where
+        assert not (frame.is_extended_id or frame.is_remote_frame or frame.is_error_frame
+                    or frame.is_fd), where
         try:
             msg = dbc.get_message_by_frame_id(frame.arbitration_id)
         except KeyError:
@@ -131,7 +132,8 @@ def test_realtime_frames_decode_with_valid_crcs(realtime_run, dbc):
     run = realtime_run(0)
     frames = check_frames(run.can_log, dbc)
     assert set(frames) == {m.name for m in dbc.messages}, "every DBC message is on the bus"
-    repeats = {name: steps.count(0) for name in frames if (steps := _counter_steps(frames, dbc, name)).count(0)}
+    steps = {name: _counter_steps(frames, dbc, name) for name in frames}
+    repeats = {name: s.count(0) for name, s in steps.items() if s.count(0)}
     assert not repeats, f"repeated alive counters (stale frames sent again): {repeats}"
 
 

@@ -89,7 +89,8 @@ def _scenario_running(daemons, log: Path, frame_id: int, procs) -> None:
     def started() -> bool:
         for p, name in procs:
             if p.poll() is not None:
-                pytest.fail(f"{name} exited early (code {p.returncode}): {daemons.stderr(name)}", pytrace=False)
+                pytest.fail(f"{name} exited early (code {p.returncode}): {daemons.stderr(name)}",
+                            pytrace=False)
         return _has_frame(log, frame_id)
 
     wait_for(started, STARTUP_S, f"INV_Feedback frames in {log.name}")
@@ -115,7 +116,8 @@ def test_plant_enters_safe_state_when_the_controller_is_killed(bus_spec, daemons
     t0 = _plant_t0(fb, status)
     t_cmd = cmds[-1][0]  # the last command the plant heard (wall clock of the log)
     t_cmd_sim = t_cmd - t0
-    assert 0.2 < t_cmd_sim < 1.8, f"the controller was not killed mid-scenario (last command at {t_cmd_sim:.3f} s)"
+    assert 0.2 < t_cmd_sim < 1.8, \
+        f"the controller was not killed mid-scenario (last command at {t_cmd_sim:.3f} s)"
 
     # the plant's own account: the first SAFE entry after the last command, and no resume after it
     entries = [t for t in stats["safe_state_entries_s"] if t >= t_cmd_sim - CYCLE_S]
@@ -127,8 +129,8 @@ def test_plant_enters_safe_state_when_the_controller_is_killed(bus_spec, daemons
     skipped = _skipped_slots([t for t, _ in fb], t_cmd, t_safe_wall + CYCLE_S / 2, CYCLE_S)
     limit = CMD_TIMEOUT_S + CYCLE_S + MARGIN_S + skipped * CYCLE_S
     assert CMD_TIMEOUT_S - MARGIN_S <= delay <= limit, (
-        f"SAFE {delay * 1e3:.2f} ms after the last command; expected the {CMD_TIMEOUT_S * 1e3:g} ms timeout + "
-        f"at most one {CYCLE_S * 1e3:g} ms cycle + {MARGIN_S * 1e3:g} ms margin"
+        f"SAFE {delay * 1e3:.2f} ms after the last command; expected the {CMD_TIMEOUT_S * 1e3:g} ms "
+        f"timeout + at most one {CYCLE_S * 1e3:g} ms cycle + {MARGIN_S * 1e3:g} ms margin"
         + (f" + {skipped} skipped slot(s)" if skipped else ""))
     assert not [t for t in stats["resumes_s"] if t > t_safe], "plant resumed without a controller"
     print(f"plant SAFE {delay * 1e3:.3f} ms after the last command (skipped slots {skipped})")
@@ -143,7 +145,8 @@ def test_plant_enters_safe_state_when_the_controller_is_killed(bus_spec, daemons
     assert after[i_first][1]["InvSt_State"] == INV_SAFE, \
         f"the first INV_Status after the SAFE entry says state {after[i_first][1]['InvSt_State']}"
     assert all(v["InvSt_State"] == INV_SAFE and int(v["InvSt_Faults"]) & FAULT_CMD_TIMEOUT
-               for _, v in after[i_first:]), "INV_Status left SAFE (or lost the timeout bit) with no controller"
+               for _, v in after[i_first:]), \
+        "INV_Status left SAFE (or lost the timeout bit) with no controller"
     prev = [t for t, _ in status if t < t_first]
     skipped_status = max(0, round((t_first - prev[-1]) / STATUS_PERIOD_S) - 1) if prev else 0
     t_flag = t_first - t_cmd
@@ -195,7 +198,8 @@ def test_controller_faults_when_the_plant_goes_silent(bus_spec, daemons, tmp_pat
     # entering FAULT; a stall of the controller itself shows as a gap in its MCU_Status frames
     prev = [t for t, _ in status if t < fault[0][0]]
     stall = max(0.0, fault[0][0] - prev[-1] - STATUS_PERIOD_S) if prev else 0.0
-    print(f"first FAULT MCU_Status {t_flag * 1e3:.3f} ms after the last feedback (stall {stall * 1e3:.1f} ms)")
+    print(f"first FAULT MCU_Status {t_flag * 1e3:.3f} ms after the last feedback "
+          f"(stall {stall * 1e3:.1f} ms)")
     assert t_flag <= FB_TIMEOUT_S + CYCLE_S + STATUS_PERIOD_S + MARGIN_S + stall, \
         f"first FAULT MCU_Status {t_flag * 1e3:.2f} ms after the last feedback"
     first = after.index(fault[0])
@@ -260,7 +264,8 @@ def test_controller_recovers_when_a_frozen_plant_resumes(frozen_run):
     plant = json.loads((out / "plant.json").read_text())
     ctrl = json.loads((out / "ctrl.json").read_text())
     assert plant["result"] == "completed" and plant["cycles"] == 2000
-    assert plant["deadline_misses"] >= 0.5 * PAUSE_S / CYCLE_S, "the plant did not skip the slots it slept through"
+    assert plant["deadline_misses"] >= 0.5 * PAUSE_S / CYCLE_S, \
+        "the plant did not skip the slots it slept through"
     assert ctrl["faults_s"], f"no FAULT while the plant was frozen: {ctrl['events']}"
     assert ctrl["recoveries_s"], f"the controller did not recover when feedback returned: {ctrl['events']}"
     with np.load(out / "plant.npz") as rec:
@@ -306,16 +311,17 @@ def test_controller_record_stays_on_the_plant_cycle_grid(frozen_run, frozen):
     with np.load(out / "plant.npz") as rec:
         speed_true = rec["speed"]
     steps = np.diff(k)
-    assert np.all(steps >= 1), f"controller's k steps back or repeats: {sorted(set(steps[steps < 1].tolist()))}"
+    assert np.all(steps >= 1), \
+        f"controller's k steps back or repeats: {sorted(set(steps[steps < 1].tolist()))}"
     assert 0 <= k.min() and k.max() < n, f"controller's k {k.min()}..{k.max()} outside the plant's 0..{n - 1}"
     off = np.abs(speed_meas - speed_true[k]) > SPEED_LSB_RPM / 2 + 1e-9
     if off.any():
         i = int(np.argmax(off))
         near = [j - k[i] for j in range(max(0, k[i] - 40), min(n, k[i] + 40))
                 if abs(speed_meas[i] - speed_true[j]) <= SPEED_LSB_RPM / 2 + 1e-9]
-        pytest.fail(f"{int(off.sum())} of {len(k)} controller records are off the plant's cycle grid; first at "
-                    f"record {i}, k = {k[i]}: recorded speed {speed_meas[i]:.4f} rpm, plant's speed of cycle k "
-                    f"{speed_true[k[i]]:.4f} rpm (matching cycles at k{near[:4]}); plant skipped "
+        pytest.fail(f"{int(off.sum())} of {len(k)} controller records are off the plant's cycle grid; "
+                    f"first at record {i}, k = {k[i]}: recorded speed {speed_meas[i]:.4f} rpm, plant's speed "
+                    f"of cycle k {speed_true[k[i]]:.4f} rpm (matching cycles at k{near[:4]}); plant skipped "
                     f"{plant['deadline_misses']} slots, k jumps {sorted(set(steps[steps > 1].tolist()))}",
                     pytrace=False)
     assert k[-1] == n - 1, f"controller's last k {k[-1]}, plant's last cycle {n - 1}"
