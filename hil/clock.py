@@ -204,6 +204,19 @@ class DeadlineLoop:
         self.lateness.add(lateness * 1e6)
         return Tick(k, deadline, woke, lateness, skipped)
 
+    def catch_up(self, tick: Tick) -> Tick:
+        """``tick``, or — if the clock already stands in a later slot (a pause during the sleep itself) — a
+        tick for the slot the clock is in; the slots passed over are counted in ``misses``."""
+        if self.t0 is None:
+            return tick
+        k_clock = int((self.clock.now() - self.t0) // self.period_s)
+        if k_clock <= tick.k:
+            return tick
+        skipped = k_clock - tick.k
+        self.misses += skipped
+        self._next_k = k_clock + 1
+        return Tick(k_clock, self.deadline(k_clock), tick.woke, tick.lateness_s, tick.skipped + skipped)
+
     def mark_done(self) -> float:
         """Record the compute time since the last wake (µs, into ``compute``) and return it in seconds."""
         dt = self.clock.now() - self._woke

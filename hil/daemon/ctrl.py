@@ -170,6 +170,8 @@ class CtrlDaemon:
             self.k = 0
         else:
             step = (counter - self.last_fb_counter) % 16
+            if step == 0:  # a repeated counter (stale frame): no cycle passed as far as we can tell
+                return
             if not self.s.lockstep and self.last_fb_time is not None:
                 elapsed = (now - self.last_fb_time) / self.s.cycle_s
                 step += 16 * max(0, round((elapsed - step) / 16))

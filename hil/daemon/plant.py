@@ -287,7 +287,9 @@ class PlantDaemon:
         n = node.n_cycles
         k_done = -1
         while k_done < n - 1:
-            tick = loop.wait()
+            # a pause during the sleep itself (host stall, SIGSTOP) wakes us in a later slot than the one we
+            # slept for: go on from the slot the clock is in, counting the ones passed over
+            tick = loop.catch_up(loop.wait())
             k = min(tick.k, n - 1)
             t_sim = k * node.schedule.cycle_s
             # frames that arrived in the last moments of the previous cycle

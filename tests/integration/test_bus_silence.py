@@ -288,11 +288,7 @@ def test_plant_resumes_when_a_frozen_controller_answers_again(frozen_run):
 
 @pytest.mark.timeout(60)
 @pytest.mark.parametrize("frozen", [
-    pytest.param("plant", marks=pytest.mark.xfail(strict=False, reason=(
-        "hil/clock.py DeadlineLoop.wait picks slot k before it sleeps and returns it however late it wakes: "
-        "frozen (or paused) during that sleep, the plant sends slot k's feedback a whole pause late, which "
-        "hil-ctrl's clock-based counter unwrap takes for 16 more skipped cycles (record k +16/+32); fails "
-        "whenever the SIGSTOP lands in that sleep, about half the runs"))),
+    "plant",
     "ctrl",
 ])
 def test_controller_record_stays_on_the_plant_cycle_grid(frozen_run, frozen):

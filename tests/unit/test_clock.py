@@ -340,3 +340,17 @@ def test_monotonic_clock_spin_yield(monkeypatch: pytest.MonkeyPatch) -> None:
     yields.clear()
     MonotonicClock(spin_margin_s=50e-6).sleep_until(0.002)
     assert yields == []  # off by default
+
+
+def test_catch_up_moves_a_late_wake_to_the_clock_slot_and_counts_the_misses() -> None:
+    from hil.clock import DeadlineLoop, SimClock
+
+    clock = SimClock()
+    loop = DeadlineLoop(0.001, clock, start=0.0)
+    t0 = loop.wait()
+    assert loop.catch_up(t0).k == 0
+    clock.oversleep(0.0055)  # the sleep for slot 1 returns 5.5 ms late: the clock is in slot 6
+    late = loop.catch_up(loop.wait())
+    assert late.k == 6 and loop.misses == 5
+    nxt = loop.wait()
+    assert nxt.k == 7 and nxt.skipped == 0
