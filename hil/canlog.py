@@ -57,6 +57,7 @@ from typing import IO
 import can
 
 from hil.errors import LogError
+from hil.rt import demote_current_thread
 
 __all__ = ["CanLogWriter", "read_log", "SUPPORTED_SUFFIXES"]
 
@@ -93,14 +94,6 @@ def _mf4_missing(path: Path) -> LogError:
         f"use one of .log, .asc, .blf, .csv"
     )
 
-
-def _demote_current_thread() -> None:
-    """The writer thread must never compete with a real-time loop: drop an inherited SCHED_FIFO/RR."""
-    try:
-        if os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR):
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))  # Linux: this thread only
-    except (AttributeError, OSError):
-        pass
 
 
 def _open_file(path: Path, binary: bool) -> IO:
@@ -211,7 +204,7 @@ class CanLogWriter(can.Listener):
 
     # ------------------------------------------------------------------------------------------ background
     def _run(self) -> None:
-        _demote_current_thread()
+        demote_current_thread()
         while not self._stop.wait(self.flush_period_s):
             self._drain(yield_gil=True)
 

@@ -307,3 +307,13 @@ def apply_rt(opts: RtOptions = RtOptions()) -> RtReport:
         items.append(RtItem("keep_awake", "off", "keep-awake none"))
 
     return RtReport(tuple(items), spinner_pid=spinner_pid, dma_fd=dma_fd, gc_applied=gc_applied)
+
+
+def demote_current_thread() -> None:
+    """Background work must never compete with a real-time loop: drop an inherited SCHED_FIFO/RR to
+    SCHED_OTHER (Linux: the calling thread only)."""
+    try:
+        if os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR):
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (AttributeError, OSError):
+        pass

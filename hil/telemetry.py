@@ -97,6 +97,7 @@ import rerun.blueprint as rrb
 from rerun.chunk import RrdReader
 
 from hil.errors import RecordingError
+from hil.rt import demote_current_thread
 
 __all__ = [
     "GROUPS",
@@ -167,21 +168,13 @@ _CLOSE_FLUSH_TIMEOUT_S = 10.0
 _YIELD_S = 1e-4  # background thread: pause between Rerun calls so the control loop gets the GIL
 
 
-def _demote_current_thread() -> None:
-    """Background work must never compete with a real-time loop: drop SCHED_FIFO/RR (inherited) to SCHED_OTHER."""
-    try:
-        if os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR):
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))  # Linux: this thread only
-    except (AttributeError, OSError):
-        pass
-
 
 def _in_background_thread(fn, *args):
     """Run ``fn(*args)`` in a fresh SCHED_OTHER thread and return its result (threads rerun spawns inherit it)."""
     box: dict[str, object] = {}
 
     def run() -> None:
-        _demote_current_thread()
+        demote_current_thread()
         try:
             box["result"] = fn(*args)
         except BaseException as e:  # noqa: BLE001 - re-raised in the caller
@@ -397,7 +390,7 @@ class _ViewerLink(threading.Thread):
                 pass
 
     def run(self) -> None:
-        _demote_current_thread()
+        demote_current_thread()
         try:
             while not self._halt.is_set():
                 self._wake.wait(1.0)
@@ -612,7 +605,7 @@ class Recorder:
 
     # -------------------------------------------------------------------------------------------- sending
     def _run(self) -> None:
-        _demote_current_thread()
+        demote_current_thread()
         while not self._stop.is_set():
             self._wake.wait(self.flush_period_s)
             self._wake.clear()

@@ -183,6 +183,24 @@ def open_outputs(out: DaemonOutputs, signals: tuple[str, ...], *, blueprint: boo
     return rec, log
 
 
+def finish_outputs(out: DaemonOutputs, record: dict[str, Any], rec: Any, log: Any, bus: can.BusABC | None,
+                   rt_report: Any, stats: Callable[[], dict[str, Any]]) -> list[str]:
+    """A daemon's last act: release the RT set-up, save and close everything, write the stats JSON.
+    Returns what could not be written (also in the stats as ``output_errors``)."""
+    if rt_report is not None:
+        rt_report.release()
+    errors = close_outputs(out, record, rec, log, bus)
+    data = stats()
+    if errors:
+        data["output_errors"] = errors
+    if out.stats is not None:
+        try:
+            write_json(out.stats, data)
+        except OSError as exc:
+            errors.append(f"stats {out.stats}: {exc.strerror}")
+    return errors
+
+
 def close_outputs(out: DaemonOutputs, record: dict[str, Any], rec: Any, log: Any,
                   bus: can.BusABC | None) -> list[str]:
     """Save the per-cycle record, close recording, log and bus; return what could not be written."""

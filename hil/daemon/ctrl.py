@@ -21,8 +21,8 @@ from hil.canbus.e2e import MAX_DELTA_COUNTER, E2EState
 from hil.control.base import SpeedController
 from hil.control.node import ControllerState, CtrlNode
 from hil.daemon.common import (BITRATE, DaemonOutputs, RtChoice, Say, Stop, TxCounter,
-                               block_stop_signals, close_outputs, install_stop_handlers,
-                               open_outputs, Transmitter, write_json)
+                               block_stop_signals, finish_outputs, install_stop_handlers,
+                               open_outputs, Transmitter)
 from hil.config import FaultEvent
 from hil.faults import TxFaults
 from hil.stats import LatencyStats
@@ -274,16 +274,8 @@ class CtrlDaemon:
         }
 
     def _finish(self, result: str) -> None:
-        out = self.s.outputs
-        errors: list[str] = []
-        if self.rt_report is not None:
-            self.rt_report.release()
-        errors += close_outputs(out, self.node.trimmed_record(), self.rec, self.log, self.bus)
-        stats = self.stats(result)
-        if errors:
-            stats["output_errors"] = errors
-        if out.stats is not None:
-            write_json(out.stats, stats)
+        errors = finish_outputs(self.s.outputs, self.node.trimmed_record(), self.rec, self.log, self.bus,
+                                self.rt_report, lambda: self.stats(result))
         if not self.t_start:
             return
         self.say(f"{result}; {self.fb_frames} feedback frames, E2E errors {self.e2e_errors}, "

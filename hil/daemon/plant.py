@@ -25,8 +25,8 @@ from hil.canbus.e2e import MAX_DELTA_COUNTER, E2EState
 from hil.clock import DeadlineLoop, MonotonicClock
 from hil.config import PlantConfig, Scenario
 from hil.daemon.common import (BITRATE, DaemonOutputs, RtChoice, Say, Stop, TxCounter,
-                               block_stop_signals, close_outputs, install_stop_handlers,
-                               open_outputs, Transmitter, write_json)
+                               block_stop_signals, finish_outputs, install_stop_handlers,
+                               open_outputs, Transmitter)
 from hil.faults import TxFaults
 from hil.errors import BusError, PeerLostError
 from hil.plant.node import InverterState, PlantNode
@@ -405,25 +405,14 @@ class PlantDaemon:
         }
 
     def _finish(self, result: str, signal_name: str | None) -> None:
-        out = self.s.outputs
-        errors: list[str] = []
-        if self.rt_report is not None:
-            self.rt_report.release()
-        errors += close_outputs(out, self.node.trimmed_record(), self.rec, self.log, self.bus)
-        stats = self.stats(result)
-        if errors:
-            stats["output_errors"] = errors
-        if out.stats is not None:
-            try:
-                write_json(out.stats, stats)
-            except OSError as exc:
-                errors.append(f"stats {out.stats}: {exc.strerror}")
-        lat = stats["loop_lateness_us"]
+        errors = finish_outputs(self.s.outputs, self.node.trimmed_record(), self.rec, self.log, self.bus,
+                                self.rt_report, lambda: self.stats(result))
         if not self.t_start:  # never got going (bus or peer problem): the error line says it all
             return
+        rt = self.round_trip.to_dict()
+        lat = self.loop.lateness.to_dict() if self.loop else None
         self.say(f"{result} after {self.node.k} cycles; stale-command cycles {self.stale_cycles}; "
-                 f"round trip p50/p99 {stats['round_trip_us'].get('p50', float('nan')):.0f}/"
-                 f"{stats['round_trip_us'].get('p99', float('nan')):.0f} us"
+                 f"round trip p50/p99 {rt['p50']:.0f}/{rt['p99']:.0f} us"
                  + (f"; lateness p99 {lat['p99']:.0f} us" if lat else ""))
         for e in errors:
             self.say(f"error writing {e}")
