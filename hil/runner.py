@@ -21,7 +21,7 @@ import numpy as np
 
 from hil.canbus import netns
 from hil.canbus.bus import DEFAULT_MULTICAST_GROUP, vcan_available
-from hil.config import Scenario
+from hil.config import Scenario, gain_set
 from hil.errors import BusError, HilError
 from hil.metrics import compute_metrics
 from hil.signals import merge, save
@@ -174,8 +174,9 @@ def run(opts: RunOptions, progress: Any = None) -> dict[str, Any]:
     ctrl_path = out / "ctrl.npz"
     ctrl_rec = _load_npz(ctrl_path) if ctrl_path.exists() else {"k": np.zeros(0)}
     signals = merge(plant_rec, ctrl_rec)
+    gains_name = gain_set(opts.gains)[0]
     save(out / "signals.npz", signals, scenario=opts.scenario.name, controller=opts.controller,
-         gains=opts.gains or "default", bus=bus)
+         gains=gains_name, bus=bus)
     import json
 
     pstats = json.loads((out / "plant.json").read_text())
@@ -186,7 +187,7 @@ def run(opts: RunOptions, progress: Any = None) -> dict[str, Any]:
         cstats["events"] += [{"t": e["t"], "text": f"restarted controller (its own cycle count): {e['text']}"}
                              for e in json.loads(c2.read_text()).get("events", [])]
     result: dict[str, Any] = {
-        "scenario": opts.scenario.name, "controller": opts.controller, "gains": opts.gains or "default",
+        "scenario": opts.scenario.name, "controller": opts.controller, "gains": gains_name,
         "bus": bus, "mode": "lockstep" if opts.lockstep else "realtime",
         "metrics": compute_metrics(signals, opts.scenario, has_observer=opts.controller == "smc-smdo"),
         "timing": timing_summary(pstats, cstats),
