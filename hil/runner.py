@@ -166,7 +166,7 @@ def run(opts: RunOptions, progress: Any = None) -> dict[str, Any]:
             time.sleep(0.005 if opts.kill_ctrl_at_s is not None else 0.05)
     finally:
         plant_rc = _stop(plant)
-        ctrl_rc = _stop(ctrl)
+        _stop(ctrl)
     wall = time.monotonic() - t0
     if plant_rc != 0:
         raise HilError(f"hil-plant failed (code {plant_rc}): {_tail(out / 'plant.stderr.txt', 3)}")
