@@ -8,8 +8,9 @@ drop               loses the frame (``value`` = probability, default 1); its ali
 delay              holds the frame ``value`` ms, then sends it (the receiver sees it late and out of date)
 corrupt-crc        inverts the CRC byte (receiver: ERROR)
 corrupt-payload    flips a payload bit after the CRC was computed (receiver: ERROR)
-repeat-counter     freezes the alive counter at the previous frame's value (receiver: REPEATED)
-skip-counter       jumps the alive counter by one (receiver: WRONG_SEQUENCE, then REPEATED)
+repeat-counter     freezes the alive counter at the last value sent before the fault (receiver: REPEATED)
+skip-counter       advances the alive counter by 5 per frame, beyond MaxDeltaCounter 3 (receiver:
+                   WRONG_SEQUENCE for every frame of the window)
 silence            sends nothing at all (a hung node)
 =================  ===========================================================================================
 
@@ -28,6 +29,7 @@ from dataclasses import dataclass
 from hil.config import BUS_FAULTS, FaultEvent
 
 COUNTER_MODULO = 16
+SKIP_STEP = 5  # > MaxDeltaCounter (3): every frame of a skip-counter window is out of sequence
 
 
 @dataclass(frozen=True)
@@ -38,6 +40,7 @@ class TxAction:
     corrupt_payload: bool = False
     delay_s: float = 0.0
     advance_counter: bool = False  # a dropped frame was "sent and lost": the counter moves on
+    extra_counter_step: int = 0  # skip-counter: advance the counter this much more before encoding
 
 
 class TxFaults:
@@ -48,6 +51,7 @@ class TxFaults:
         self.rng = random.Random(seed)
         self.applied: Counter[str] = Counter()
         self._announced: set[int] = set()
+        self._frozen: dict[tuple[int, str], int] = {}  # repeat-counter: the value held per event and message
 
     def __bool__(self) -> bool:
         return bool(self.events)
@@ -64,7 +68,7 @@ class TxFaults:
     def action(self, message: str, t: float, next_counter: int) -> TxAction | None:
         """What to do with the next frame of ``message`` at scenario time ``t``; None: send it normally."""
         act: TxAction | None = None
-        for e in self.events:
+        for i, e in enumerate(self.events):
             if not (e.t <= t < e.t + e.duration_s) or (e.message is not None and e.message != message):
                 continue
             kind = e.kind
@@ -82,9 +86,10 @@ class TxFaults:
             elif kind == "corrupt-payload":
                 act = TxAction(corrupt_payload=True)
             elif kind == "repeat-counter":
-                act = TxAction(counter=(next_counter - 1) % COUNTER_MODULO)
+                held = self._frozen.setdefault((i, message), (next_counter - 1) % COUNTER_MODULO)
+                act = TxAction(counter=held)
             elif kind == "skip-counter":
-                act = TxAction(counter=(next_counter + 1) % COUNTER_MODULO)
+                act = TxAction(extra_counter_step=SKIP_STEP - 1)
         return act
 
 

@@ -270,6 +270,9 @@ class Transmitter:
             if act.advance_counter:
                 enc.next_counter = (counter + 1) % 16
             return None, counter
+        if act.extra_counter_step:
+            enc.next_counter = (enc.next_counter + act.extra_counter_step) % 16
+            counter = enc.next_counter
         if act.counter is not None:
             counter = act.counter
         msg = enc.encode(clamped, counter=act.counter, corrupt_crc=act.corrupt_crc)

@@ -67,6 +67,7 @@ class CtrlDaemon:
         self.k = -1
         self.last_fb_counter: int | None = None
         self.last_fb_time: float | None = None
+        self.counter_frozen = False
         self.fb_frames = 0
         self.e2e_errors = 0
         self.fault_times: list[float] = []
@@ -171,10 +172,15 @@ class CtrlDaemon:
         else:
             step = (counter - self.last_fb_counter) % 16
             if step == 0:  # a repeated counter (stale frame): no cycle passed as far as we can tell
+                self.counter_frozen = True
                 return
             if not self.s.lockstep and self.last_fb_time is not None:
                 elapsed = (now - self.last_fb_time) / self.s.cycle_s
-                step += 16 * max(0, round((elapsed - step) / 16))
+                if self.counter_frozen:  # the sender's counter stood still while cycles passed: the clock
+                    step = max(1, round(elapsed))
+                else:
+                    step += 16 * max(0, round((elapsed - step) / 16))
+            self.counter_frozen = False
             self.k += step
         self.last_fb_counter = counter
         self.last_fb_time = now
