@@ -15,7 +15,7 @@ from enum import IntEnum
 import numpy as np
 
 from hil.config import SENSOR_FAULTS, PlantConfig, Scenario
-from hil.plant.system import Plant
+from hil.plant.system import P_B, RPM_PER_RAD_S, X_ID, X_IQ, X_TE, X_TL, X_VLIM, X_W, Plant
 from hil.scenario import Schedule
 
 RECORD_FIELDS = ("t", "speed", "speed_ref", "iq", "id", "iq_ref", "id_ref", "torque", "load_torque",
@@ -54,7 +54,9 @@ class PlantNode:
         self.sensor = SensorFaults()
         self.sensor_faults = tuple(e for e in scenario.faults if e.kind in SENSOR_FAULTS)
         n = self.schedule.n_cycles
-        self.record = {name: np.zeros(n) for name in RECORD_FIELDS}
+        # one row per cycle (written in one assignment); ``record`` holds column views of it
+        self._rows = np.zeros((n, len(RECORD_FIELDS)))
+        self.record = {name: self._rows[:, i] for i, name in enumerate(RECORD_FIELDS)}
         self.k = 0
 
     @property
@@ -117,23 +119,16 @@ class PlantNode:
             self.plant.set_params(inertia_kgm2=event.inertia_kgm2, rs_ohm=event.rs_ohm,
                                   flux_wb=event.flux_wb, vdc_v=event.vdc_v)
         p = self.plant
+        x = p.x
         enabled = self.enabled and self.state == InverterState.RUN
-        r = self.record
-        r["t"][k] = sched.t[k]
-        r["speed"][k] = p.speed_rpm
-        r["speed_ref"][k] = sched.speed_ref_rpm[k]
-        r["iq"][k] = p.i_q
-        r["id"][k] = p.i_d
-        r["iq_ref"][k] = self.iq_cmd if enabled else 0.0
-        r["id_ref"][k] = self.id_cmd if enabled else 0.0
-        r["inv_state"][k] = float(self.state)
+        speed, iq, i_d = x[X_W] * RPM_PER_RAD_S, x[X_IQ], x[X_ID]
         p.step_cycle(self.iq_cmd, self.id_cmd, enabled, sched.load_torque_nm[k], sched.grade_pct[k])
-        r["torque"][k] = p.torque_nm
-        r["load_torque"][k] = p.load_nm
-        r["d_true"][k] = p.load_nm + p.friction * p.speed_rad_s
-        r["vehicle_speed"][k] = p.vehicle_speed_kmh
-        r["grade"][k] = sched.grade_pct[k]
-        r["voltage_limited"][k] = p.voltage_limited
+        load = x[X_TL]
+        # the order of RECORD_FIELDS
+        self._rows[k] = (sched.t[k], speed, sched.speed_ref_rpm[k], iq, i_d,
+                         self.iq_cmd if enabled else 0.0, self.id_cmd if enabled else 0.0,
+                         x[X_TE], load, load + p.p[P_B] * x[X_W], p.vehicle_speed_kmh, sched.grade_pct[k],
+                         float(self.state), x[X_VLIM])
         self.k = k + 1
 
     def trimmed_record(self) -> dict[str, np.ndarray]:
