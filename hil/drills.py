@@ -97,6 +97,9 @@ def run_drill(drill: Drill, out: Path, *, bus: str = "auto") -> dict[str, Any]:
         "fault": drill.name, "reaction": drill.reaction, "watch": drill.watch,
         "time_to_safe_s": None if safe is None else round(safe - FAULT_T, 4),
         "time_to_recovery_s": None if back is None else round(back - end, 4),
+        # the plant itself stalled around the fault (host pause): the times measure the host, not the rig
+        "plant_stalled_near_fault": sum(s["n"] for s in plant.get("skipped_slots", [])
+                                        if FAULT_T - 0.01 <= s["t"] <= end + 0.02),
         "spurious_before_fault": len([t for t in (plant["safe_state_entries_s"] if drill.watch == "plant"
                                                   else ctrl["faults_s"]) if t < FAULT_T - 0.5 * CYCLE_S]),
         "plant_cycles": plant["cycles"], "plant_result": plant["result"],

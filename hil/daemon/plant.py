@@ -95,6 +95,7 @@ class PlantDaemon:
         self.stale_cycles = 0
         self.resync_count = 0
         self.safe_entries: list[float] = []
+        self.skips: list[tuple[float, int]] = []  # (scenario time, slots) of each skip, for drills
         self.safe_after_last_valid: list[float] = []  # wall seconds from the last valid command to SAFE
         self.resumes: list[float] = []
         self.cmd_e2e_errors = 0
@@ -298,6 +299,8 @@ class PlantDaemon:
             # slots missed while we were not running: physics advances, no frames, counted
             assert self.txr is not None
             fb_enc = self.txr.enc["INV_Feedback"]
+            if k > k_done + 1 and len(self.skips) < 10_000:
+                self.skips.append(((k_done + 1) * node.schedule.cycle_s, k - k_done - 1))
             for j in range(k_done + 1, k):
                 node.advance(j)
                 self._record(j)
@@ -391,6 +394,7 @@ class PlantDaemon:
             "round_trip_us": self.round_trip.to_dict(),
             "frame_age_us": self.frame_age.to_dict(),
             "deadline_misses": loop.misses if loop else 0,
+            "skipped_slots": [{"t": t, "n": n} for t, n in self.skips],
             "stale_command_cycles": self.stale_cycles, "stale_commands_rejected": self.stale_commands,
             "tx_frames": self.tx.frames, "tx_bits": self.tx.bits, "tx_errors": self.tx.errors,
             "rx_frames": self.rx_frames, "faults_applied": dict(self.faults.applied),

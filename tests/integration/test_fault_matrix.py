@@ -2,8 +2,8 @@
 to safe state and to recovery asserted against the configured timeouts (hil/drills.py has the bounds).
 
 Times are scenario time (the plant's cycle count). A host stall that makes the loop miss its own deadlines
-right at the fault can add a cycle or two, so each drill may be repeated once when the run shows a reaction
-before the fault even started (a spurious timeout from the host, not from the fault).
+right at the fault can add a cycle or two, so a drill is repeated (up to twice) when the plant skipped slots
+around the fault or reacted before the fault even started (a host stall, not the rig's reaction).
 """
 
 from __future__ import annotations
@@ -26,9 +26,9 @@ pytestmark = pytest.mark.bus
 @pytest.mark.parametrize("drill", DRILLS, ids=[d.name.replace(" ", "-") for d in DRILLS])
 def test_fault_reaction_times(drill, new_bus_spec, tmp_path: Path) -> None:
     row = None
-    for attempt in range(2):
+    for attempt in range(3):  # a run in which the host paused the plant around the fault is repeated
         row = run_drill(drill, tmp_path / f"try{attempt}", bus=new_bus_spec())
-        if row["time_to_safe_s"] is not None and row["time_to_recovery_s"] is not None:
+        if not row["plant_stalled_near_fault"] and not row["spurious_before_fault"]:
             break
     assert row is not None and row["plant_result"] == "completed"
     assert row["time_to_safe_s"] is not None, f"no reaction to {drill.name}: {row}"
