@@ -25,7 +25,13 @@ interleaved (A B C A B C ...) so a slow host minute does not land on one variant
 Figures per run (µs; cells are p50/p99/p99.9/max):
 
 - ``wake``: the plant's wake lateness at each 1 ms deadline (plant stat ``loop_lateness_us``);
-- ``round trip``: plant sends INV_Feedback -> the plant handles the MCU_CurrentCmd echoing it;
+- ``round trip``: plant sends INV_Feedback -> the plant handles the MCU_CurrentCmd echoing it (plant stat
+  ``round_trip_us``, the figure the target is checked on). The plant listens until ``rx_margin_s`` (400 µs)
+  before its next deadline; a reply that lands later is handled at the start of the next cycle and counts
+  ~1 ms or more here, though it is still in time for that cycle;
+- ``at socket``: the same round trip to the moment the reply lands in the plant's socket (the kernel's
+  receive stamp in the CAN log), matched by FbEcho: what the bus and hil-ctrl take, without the plant's own
+  wait to look;
 - ``ctrl late``: the feedback lands in hil-ctrl's socket (its kernel receive stamp, = the plant's send on
   loopback) -> hil-ctrl starts handling it (ctrl stat ``loop_lateness_us``);
 - ``misses``: ``plant/ctrl``: 1 ms slots the plant skipped, and 10 ms MCU_Status slots hil-ctrl skipped
@@ -51,7 +57,37 @@ repeat is printed too): p99 wake lateness <= 100 µs, p99 round trip <= 500 µs,
 without a fresh command. ``--strict`` exits 1 when a target is missed.
 
 Output: a markdown table, the spread table (R > 1), the PASS/FAIL lines, and one JSON line per variant
-(``{"variant", "seconds", "runs", "median", "spread", "per_run"}``).
+(``{"variant", "seconds", "runs", "median", "spread", "per_run"}``; ``spread`` only when R > 1). With
+``--keep DIR`` each run's figures are also in ``DIR/<variant>-<i>/bench_rt.json``.
+
+Measured (2-vCPU dev VM, Linux 6.18, udp_multicast in a netns, recording on; ``--seconds 60 --repeat 2
+--variants rt,no-rt,rt-no-keep-awake,rt-dma:30,rt-split:30``; every run quiet: other CPU <= 1 %, no
+foreign RT task; median of 2, µs)::
+
+    variant           wake p50/p99/p99.9/max  round trip p50/p99/p99.9/max  at socket p99  misses  stale %
+    rt                1/57/221/1905           286/933/1262/6120             559            588/0   0.029
+    no-rt             1/51/569/5282           341/1046/2162/9601            699            916/3   0.502
+    rt-no-keep-awake  1/84/606/5355           467/1235/2254/8993            783            2816/2  0.381
+    rt-dma (30 s)     1/115/356/17995         381/1008/1722/5241            606            586/4   0.078
+    rt-split (30 s)   1/17/139/3299           233/768/1716/4566             372            84/0    0.200
+
+Targets on ``rt``: wake p99 57 <= 100 PASS; round trip p99 933 > 500 FAIL; stale 0.029 % <= 0.1 % PASS.
+
+Where the round trip goes (20 s profiled run, ``rt``; per cycle p50/p99): the plant's work after sending
+INV_Feedback 71/276 (advance + record; on k % 10 == 5 also INV_Status, SIM_GroundTruth, INV_Timing), plant
+done -> hil-ctrl starts 75/540 (the plant drops its own echoed frames, blocks; the ctrl's recv + unpack),
+hil-ctrl's handling 83/283, ctrl sent -> plant handled 94/474 (the ctrl's own echo and bookkeeping before
+it blocks, then the plant's recv + decode). Both daemons share cpu1 at the same SCHED_FIFO priority, so
+all of this is serial. Cycles with extra frames are the slow ones: k % 10 == 0 (VCU_SpeedRequest before
+the feedback, and hil-ctrl's own 10 ms status tick, which lands right after the feedback because the plant
+starts its clock on the ctrl's MCU_Status) p50 563 / p99 1194, k % 10 == 5 p50 547 / p99 1165, other cycles
+p50 329 / p99 968; 124 of the worst 185 cycles (1 %) are k % 10 in (0, 5). Per call inside the loop
+(p50/p99): encode 15/50, bus.send 13/50, RxTracker.on_frame 13/124, a recv with a frame 15/114, recv(timeout)
+overshoot 30/215; CPU per cycle ~500 µs for hil-plant (200 of them the pre-deadline spin) and ~200 µs for
+hil-ctrl, so cpu1 is ~70 % busy at FIFO. The "round trip" tail is doubled by the plant not listening in
+the last 400 µs of a cycle (``rx_margin_s``): the same replies land in its socket with p99 559 µs.
+Slot misses (~1 % of cycles) are entries into ``wait()`` after the deadline (352 of 438 in the profiled run,
+74 µs late p50): hil-ctrl, at the same priority, still runs when the plant's recv times out.
 """
 
 from __future__ import annotations
@@ -229,10 +265,20 @@ class ForeignWatch:
         self._thread.join(5)
 
 
-def ctrl_misses_in_run(can_log: Path) -> int | None:
-    """MCU_Status slots hil-ctrl skipped while the plant was cycling (first to last INV_Feedback)."""
+def analyse_can_log(can_log: Path) -> dict[str, float]:
+    """From the plant's CAN log: hil-ctrl's skipped MCU_Status slots while the plant was cycling (first to
+    last INV_Feedback), and the round trip at the plant's socket: INV_Feedback sent (its log stamp is the
+    send time) -> the MCU_CurrentCmd echoing its counter arrives (its log stamp: the kernel receive stamp)."""
+    import can
+
+    from hil.canbus.codec import DEFAULT_DBC, Codec
+
+    codec = Codec(DEFAULT_DBC)
+    cmd_id = codec.frame_id("MCU_CurrentCmd")
     status: list[float] = []
     fb_first = fb_last = None
+    pending: dict[int, float] = {}
+    rts: list[float] = []
     try:
         with open(can_log) as f:
             for line in f:
@@ -241,22 +287,43 @@ def ctrl_misses_in_run(can_log: Path) -> int | None:
                     continue
                 fid = int(m.group(2), 16)
                 t = float(m.group(1))
+                if fid == MCU_STATUS_ID:
+                    status.append(t)
+                    continue
+                if fid not in (INV_FEEDBACK_ID, cmd_id):
+                    continue
+                data = bytes.fromhex(line.split("#", 1)[1].split()[0])
+                frame = can.Message(arbitration_id=fid, data=data, is_extended_id=False, check=False)
+                d = codec.decode(frame)
+                if d is None or not d.dlc_ok:
+                    continue
                 if fid == INV_FEEDBACK_ID:
                     if fb_first is None:
                         fb_first = t
                     fb_last = t
-                elif fid == MCU_STATUS_ID:
-                    status.append(t)
+                    if d.counter is not None:
+                        pending[d.counter] = t
+                else:
+                    sent = pending.pop(int(d.values.get("CurrentCmd_FbEcho", -1)), None)
+                    if sent is not None:
+                        rts.append((t - sent) * 1e6)
     except OSError:
-        return None
-    if fb_first is None or fb_last is None:
-        return None
-    ts = [t for t in status if fb_first <= t <= fb_last]
-    missed = 0
-    for a, b in zip(ts, ts[1:]):
-        slots = int((b - a) / STATUS_PERIOD_S + 0.5)  # 1 = on time; n = n - 1 slots skipped
-        missed += max(0, slots - 1)
-    return missed
+        return {}
+    out: dict[str, float] = {}
+    if fb_first is not None and fb_last is not None:
+        ts = [t for t in status if fb_first <= t <= fb_last]
+        missed = 0
+        for a, b in zip(ts, ts[1:]):
+            slots = int((b - a) / STATUS_PERIOD_S + 0.5)  # 1 = on time; n = n - 1 slots skipped
+            missed += max(0, slots - 1)
+        out["ctrl_misses"] = missed
+    if rts:
+        import numpy as np
+
+        arr = np.asarray(rts)
+        for p, q in zip(PCTS, (50.0, 99.0, 99.9, 100.0)):
+            out[f"sock_{p}"] = float(np.percentile(arr, q))
+    return out
 
 
 def _figures(result: dict[str, Any], out: Path, steal: float, wall: float) -> dict[str, Any]:
@@ -277,8 +344,10 @@ def _figures(result: dict[str, Any], out: Path, steal: float, wall: float) -> di
     fig["stale"] = stale
     fig["stale_pct"] = 100.0 * stale / cycles if cycles else math.nan
     fig["plant_misses"] = int(pstats.get("deadline_misses", 0))
-    cm = ctrl_misses_in_run(out / "bus.log")
-    fig["ctrl_misses"] = math.nan if cm is None else cm
+    log = analyse_can_log(out / "bus.log")
+    fig["ctrl_misses"] = log.get("ctrl_misses", math.nan)
+    for p in PCTS:
+        fig[f"sock_{p}"] = log.get(f"sock_{p}", math.nan)
     fig["ctrl_status_misses_total"] = int(cstats.get("status_misses", 0))
     fig["bus_pct"] = float(timing.get("bus_load_pct") or math.nan)
     fig["steal_pct"] = steal
@@ -345,20 +414,23 @@ def summarise(runs: list[dict[str, Any]]) -> tuple[dict[str, float], dict[str, t
 
 
 HEAD = ("| variant | s × runs | wake p50/p99/p99.9/max | round trip p50/p99/p99.9/max | "
+        "at socket p50/p99/p99.9/max | "
         "ctrl late p50/p99/p99.9/max | misses plant/ctrl | stale % | bus % | cmp plant/ctrl p50/p99 | "
         "steal % | other CPU % · foreign RT |")
-SEP = "|" + "---|" * 11
+SEP = "|" + "---|" * 12
 
 
 def table_row(name: str, seconds: float, n: int, m: dict[str, float]) -> str:
-    return (f"| {name} | {seconds:g} × {n} | {_cell(m, 'wake')} | {_cell(m, 'rt')} | {_cell(m, 'ctrl')} | "
+    return (f"| {name} | {seconds:g} × {n} | {_cell(m, 'wake')} | {_cell(m, 'rt')} | {_cell(m, 'sock')} | "
+            f"{_cell(m, 'ctrl')} | "
             f"{_f(m['plant_misses'])}/{_f(m['ctrl_misses'])} | {_f(m['stale_pct'], 3)} | "
             f"{_f(m['bus_pct'], 1)} | "
             f"{_f(m['pcmp_p50'])}/{_f(m['pcmp_p99'])} · {_f(m['ccmp_p50'])}/{_f(m['ccmp_p99'])} | "
             f"{_f(m['steal_pct'], 2)} | {_f(m['other_cpu_pct'])} · {_f(m['foreign_rt_tasks'])} |")
 
 
-SPREAD_KEYS = (("wake_p99", 0), ("wake_max", 0), ("rt_p99", 0), ("rt_max", 0), ("ctrl_p99", 0),
+SPREAD_KEYS = (("wake_p99", 0), ("wake_max", 0), ("rt_p99", 0), ("rt_max", 0), ("sock_p99", 0),
+               ("ctrl_p99", 0),
                ("plant_misses", 0), ("ctrl_misses", 0), ("stale_pct", 3))
 
 
@@ -457,6 +529,8 @@ def main(argv: list[str] | None = None) -> int:
                     continue
                 fig["busy_before_pct"] = quiet
                 results[name].append(fig)
+                if args.keep is not None:
+                    (out / "bench_rt.json").write_text(json.dumps(_jsonable(fig)))
                 say(f"  wake p99 {_f(fig['wake_p99'])} us, round trip p99 {_f(fig['rt_p99'])} us, "
                     f"stale {_f(fig['stale_pct'], 3)} %, wall {fig['wall_s']:.1f} s, "
                     f"other CPU {_f(fig['other_cpu_pct'])} %"
