@@ -17,7 +17,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="The motor control unit's speed loop on a CAN bus: answers every INV_Feedback frame "
                     "with an MCU_CurrentCmd, publishes its status and timing. Runs until SIGINT/SIGTERM "
                     "(or --duration).")
-    add_common_daemon_args(p)
+    add_common_daemon_args(p, fifo_priority=51)  # the device under test answers first, like its ISR
     add_controller_args(p)
     add_plant_args(p)
     p.add_argument("--fb-timeout-ms", type=float, default=5.0, metavar="MS",

@@ -24,8 +24,9 @@ def worst_case_frame_bits(dlc: int) -> int:
     return 47 + 8 * dlc + (34 + 8 * dlc - 1) // 4
 
 
-class Stop(Exception):
-    """Raised in the loop by the SIGINT/SIGTERM handler: stop cleanly."""
+class Stop(BaseException):
+    """Raised in the loop by the SIGINT/SIGTERM handler: stop cleanly. A BaseException, so that no
+    ``except Exception`` on the way (e.g. around an encode) turns a stop into an error."""
 
 
 def install_stop_handlers() -> Callable[[], str | None]:
@@ -98,6 +99,7 @@ class RtChoice:
     keep_awake: str = "idle-spinner"
     dma_latency: bool = False
     mlock: bool = True
+    fifo_priority: int = 50
 
     def options(self) -> RtOptions | None:
         if not self.enabled:
@@ -108,11 +110,12 @@ class RtChoice:
         if cpu is None:
             cpus = sorted(os.sched_getaffinity(0))
             cpu = cpus[-1] if cpus else None
-        return RtOptions(cpu=cpu, keep_awake=self.keep_awake, mlock=self.mlock,  # type: ignore[arg-type]
+        return RtOptions(fifo_priority=self.fifo_priority, cpu=cpu, keep_awake=self.keep_awake,  # type: ignore[arg-type]
+                         mlock=self.mlock,
                          dma_latency=self.dma_latency)
 
 
-def add_common_daemon_args(p: Any) -> None:
+def add_common_daemon_args(p: Any, *, fifo_priority: int = 50) -> None:
     p.add_argument("--bus", required=True, metavar="SPEC",
                    help="CAN bus: vcan0 (socketcan), socketcan:can0, udp_multicast:239.74.163.2 (inside a "
                         "private netns), virtual:NAME, pcan:PCAN_USBBUS1, ... ('' = python-can's own config)")
@@ -126,6 +129,9 @@ def add_common_daemon_args(p: Any) -> None:
                    help="skip the real-time set-up (SCHED_FIFO, affinity, mlockall, keep-awake)")
     p.add_argument("--cpu", type=int, default=None, metavar="N",
                    help="CPU to pin the loop to (default: the highest allowed CPU; both daemons share it)")
+    p.add_argument("--fifo-priority", type=int, default=fifo_priority, metavar="N",
+                   help=f"SCHED_FIFO priority of the loop (default: {fifo_priority}; hil-ctrl sits one above "
+                        "hil-plant so that its answer preempts the plant's remaining cycle work on a shared CPU)")
     p.add_argument("--keep-awake", choices=("idle-spinner", "none"), default="idle-spinner",
                    help="keep the vCPU out of idle between cycles with a SCHED_IDLE spinner (default) or not")
     p.add_argument("--no-mlock", dest="mlock", action="store_false", default=True,
@@ -154,7 +160,7 @@ def outputs_from_args(args: Any) -> DaemonOutputs:
 
 def rt_from_args(args: Any) -> RtChoice:
     return RtChoice(enabled=args.rt, cpu=args.cpu, keep_awake=args.keep_awake, dma_latency=args.dma_latency,
-                    mlock=args.mlock)
+                    mlock=args.mlock, fifo_priority=args.fifo_priority)
 
 
 def write_json(path: Path, data: dict[str, Any]) -> None:

@@ -88,6 +88,7 @@ class PlantDaemon:
         self.id_status = c.frame_id("MCU_Status")
         self.tx = TxCounter()
         self.round_trip = LatencyStats()
+        self.round_trip_handled = LatencyStats()
         self.frame_age = LatencyStats()
         self.fb_sent_at = [math.nan] * 16
         self.fb_counter = 0
@@ -174,8 +175,14 @@ class PlantDaemon:
             self.last_valid_cmd = now
             sent = self.fb_sent_at[echo]
             if echo == self.fb_counter and not math.isnan(sent):
-                self.rt_last = (time.perf_counter() - sent) * 1e6
+                # round trip = feedback sent -> command received: the receive time is the interface's
+                # receive stamp (kernel time on socketcan and udp_multicast), so the plant's own wait before
+                # it looks at the socket is not counted; that wait is in round_trip_handled
+                handled = time.time()
+                received = msg.timestamp if msg.timestamp and msg.timestamp <= handled else handled
+                self.rt_last = (received - sent) * 1e6
                 self.round_trip.add(self.rt_last)
+                self.round_trip_handled.add((handled - sent) * 1e6)
                 self.fresh = True
             if msg.timestamp:
                 self.age_last = max(0.0, (time.time() - msg.timestamp) * 1e6)
@@ -219,9 +226,8 @@ class PlantDaemon:
         if req is not None:
             txr.send("VCU_SpeedRequest", req, t_sim)
         self.fresh = False
-        sent_at = time.perf_counter()
-        _msg, self.fb_counter = txr.send("INV_Feedback", node.feedback(), t_sim)
-        self.fb_sent_at[self.fb_counter] = sent_at
+        msg, self.fb_counter = txr.send("INV_Feedback", node.feedback(), t_sim)
+        self.fb_sent_at[self.fb_counter] = msg.timestamp if msg is not None and msg.timestamp else math.nan
         if k % 10 == 5:
             p = node.plant
             txr.send("INV_Status", {
@@ -392,6 +398,7 @@ class PlantDaemon:
             "loop_lateness_us": loop.lateness.to_dict() if loop else None,
             "compute_us": loop.compute.to_dict() if loop else None,
             "round_trip_us": self.round_trip.to_dict(),
+            "round_trip_handled_us": self.round_trip_handled.to_dict(),
             "frame_age_us": self.frame_age.to_dict(),
             "deadline_misses": loop.misses if loop else 0,
             "skipped_slots": [{"t": t, "n": n} for t, n in self.skips],
