@@ -68,6 +68,7 @@ class CtrlDaemon:
         self.last_fb_counter: int | None = None
         self.last_fb_time: float | None = None
         self.counter_frozen = False
+        self.next_status = 0.0
         self.fb_frames = 0
         self.e2e_errors = 0
         self.fault_times: list[float] = []
@@ -140,6 +141,7 @@ class CtrlDaemon:
         self._announce_faults()
         self.txr.flush_delayed()
         self.txr.send("MCU_CurrentCmd", cmd, self._t_sim())
+        self._phase_status(time.monotonic())
         if was_fault:
             self.recoveries.append(self._t_sim())
             self._event("valid feedback again: RUN")
@@ -185,6 +187,15 @@ class CtrlDaemon:
         self.last_fb_counter = counter
         self.last_fb_time = now
 
+    def _phase_status(self, now: float) -> None:
+        """Keep the 10 ms frames half a cycle away from the plant's deadlines: a status tick due within the
+        next cycle is moved to half a cycle after this feedback (at this node's higher priority, a tick
+        landing on the plant's deadline would make the plant wake late)."""
+        if self.next_status - now < self.s.cycle_s and self.last_fb_time is not None:
+            target = now + 0.5 * self.s.cycle_s
+            if abs(self.next_status - target) < self.s.cycle_s:
+                self.next_status = target
+
     def _send_status(self) -> None:
         txr, node, t = self.txr, self.node, self._t_sim()
         assert txr is not None
@@ -221,21 +232,21 @@ class CtrlDaemon:
     def _loop(self) -> None:
         assert self.bus is not None
         bus = self.bus
-        next_status = time.monotonic()
-        end = None if self.s.duration_s is None else next_status + self.s.duration_s
+        self.next_status = time.monotonic()
+        end = None if self.s.duration_s is None else self.next_status + self.s.duration_s
         while end is None or time.monotonic() < end:
             now = time.monotonic()
-            msg = bus.recv(max(0.0, min(next_status - now, self.s.cycle_s)))
+            msg = bus.recv(max(0.0, min(self.next_status - now, self.s.cycle_s)))
             if msg is not None:
                 self._handle(msg)
             now = time.monotonic()
-            if now >= next_status:
+            if now >= self.next_status:
                 self._send_status()
-                next_status += STATUS_PERIOD_S
-                if next_status <= now:  # missed status slots: skip, never burst
-                    missed = int((now - next_status) // STATUS_PERIOD_S) + 1
+                self.next_status += STATUS_PERIOD_S
+                if self.next_status <= now:  # missed status slots: skip, never burst
+                    missed = int((now - self.next_status) // STATUS_PERIOD_S) + 1
                     self.status_misses += missed
-                    next_status += missed * STATUS_PERIOD_S
+                    self.next_status += missed * STATUS_PERIOD_S
             self._supervise()
 
     def run(self) -> int:
