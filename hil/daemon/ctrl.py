@@ -69,6 +69,7 @@ class CtrlDaemon:
         self.last_fb_time: float | None = None
         self.counter_frozen = False
         self.next_status = 0.0
+        self.status_phased = False
         self.fb_frames = 0
         self.e2e_errors = 0
         self.fault_times: list[float] = []
@@ -191,12 +192,14 @@ class CtrlDaemon:
         """Keep the 10 ms frames half a cycle away from the plant's deadlines: a status tick due within the
         next cycle is moved to half a cycle after this feedback (at this node's higher priority, a tick
         landing on the plant's deadline would make the plant wake late)."""
-        if self.next_status - now < self.s.cycle_s and self.last_fb_time is not None:
-            target = now + 0.5 * self.s.cycle_s
-            if abs(self.next_status - target) < self.s.cycle_s:
-                self.next_status = target
+        if self.s.lockstep or self.status_phased or self.last_fb_time is None:
+            return  # lock-step has no deadlines to keep away from; shift at most once per tick
+        if self.next_status - now < self.s.cycle_s:
+            self.next_status = now + 0.5 * self.s.cycle_s
+            self.status_phased = True
 
     def _send_status(self) -> None:
+        self.status_phased = False
         txr, node, t = self.txr, self.node, self._t_sim()
         assert txr is not None
         txr.flush_delayed()
