@@ -331,18 +331,22 @@ def test_controller_record_stays_on_the_plant_cycle_grid(frozen_run, frozen):
 def test_plant_on_a_missing_vcan0_says_how_to_create_it():
     """``hil-plant --bus vcan0`` without vcan0: non-zero exit and ONE stderr line naming vcan0 and the fix.
 
-    Where vcan0 exists, the plant runs in a fresh network namespace of its own, which has no vcan0.
+    Where vcan0 exists, the plant runs in a fresh network namespace of its own, which has no vcan0; where no
+    such namespace can be made either, it is pointed at a vcan channel that does not exist.
     """
-    cmd = [sys.executable, "-m", "hil.cli.plant", "--bus", "vcan0", "--wait-peer", "1"]
+    channel = "vcan0"
+    prefix: list[str] = []
     if vcan_available("vcan0"):
-        if not netns.can_create_netns():
-            pytest.skip("vcan0 exists here and no private network namespace can be made to hide it")
-        cmd = ["unshare", "-n", "--", *cmd]
+        if netns.can_create_netns():
+            prefix = ["unshare", "-n", "--"]
+        else:
+            channel = next(f"vcan{n}" for n in range(90, 200) if not vcan_available(f"vcan{n}"))
+    cmd = [*prefix, sys.executable, "-m", "hil.cli.plant", "--bus", channel, "--wait-peer", "1"]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=50, cwd=REPO)
     assert r.returncode != 0
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1, f"expected one line on stderr, got {len(lines)}:\n{r.stderr}"
     line = lines[0]
-    assert line.startswith("hil-plant: error:") and "vcan0" in line, line
-    assert "ip link add dev vcan0 type vcan" in line, f"does not say how to create vcan0: {line}"
+    assert line.startswith("hil-plant: error:") and channel in line, line
+    assert f"ip link add dev {channel} type vcan" in line, f"does not say how to create {channel}: {line}"
     assert r.stdout == ""

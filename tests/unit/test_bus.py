@@ -132,10 +132,12 @@ def test_missing_vcan_channel(monkeypatch):
 
 
 def test_real_socketcan_probe_is_consistent():
-    if busmod.socketcan_supported():
-        pytest.skip("kernel has SocketCAN")
-    with pytest.raises(BusError, match="no SocketCAN"):
-        open_bus("vcan0")
+    # whichever kernel this is, opening a vcan channel that is not there says why in one line
+    name = "vcan0" if not vcan_available() else "vcan" + uuid.uuid4().hex[:6]
+    with pytest.raises(BusError) as e:
+        open_bus(name)
+    why = "no SocketCAN" if not busmod.socketcan_supported() else "does not exist"
+    assert why in str(e.value) and "\n" not in str(e.value)
 
 
 class FakeBus(can.BusABC):

@@ -448,10 +448,7 @@ RT_CHILD = textwrap.dedent(
     from pathlib import Path
     from hil.telemetry import Recorder
     from hil.canlog import CanLogWriter
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(5))
-    except OSError:
-        print("skip"); sys.exit(0)
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(5))
     rec = Recorder(signals=["speed/actual_rpm"], recording_id="rt", rrd_path=Path(sys.argv[1]) / "rt.rrd")
     w = CanLogWriter(Path(sys.argv[1]) / "rt.log")
     rec.log(0.0, [1.0]); rec.flush()
@@ -466,12 +463,17 @@ RT_CHILD = textwrap.dedent(
 )
 
 
+def _sched_fifo_permitted() -> bool:
+    """Whether a child process may switch itself to SCHED_FIFO here (root or CAP_SYS_NICE)."""
+    probe = "import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(5))"
+    return subprocess.run([sys.executable, "-c", probe], capture_output=True, timeout=30).returncode == 0
+
+
+@pytest.mark.skipif(not _sched_fifo_permitted(), reason="SCHED_FIFO not permitted here (needs root or CAP_SYS_NICE)")
 def test_background_threads_do_not_inherit_sched_fifo(tmp_path: Path) -> None:
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     out = subprocess.run([sys.executable, "-c", RT_CHILD, str(tmp_path)], capture_output=True, text=True,
                          env=env, timeout=60, check=True).stdout
-    if out.strip() == "skip":
-        pytest.skip("SCHED_FIFO not permitted here")
     policy = {}
     for line in out.splitlines():
         name, pol = line.rsplit(" ", 1)
