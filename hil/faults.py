@@ -56,13 +56,13 @@ class TxFaults:
     def __bool__(self) -> bool:
         return bool(self.events)
 
-    def newly_active(self, t: float) -> list[FaultEvent]:
-        """Events that start at or before ``t`` and were not reported yet (for the event log)."""
+    def newly_active(self, t: float) -> list[str]:
+        """One line for each event that started at or before ``t`` and was not reported yet (event log)."""
         out = []
         for i, e in enumerate(self.events):
             if i not in self._announced and e.t <= t:
                 self._announced.add(i)
-                out.append(e)
+                out.append(f"fault {e.kind} on {e.message or 'all frames'} for {e.duration_s * 1e3:g} ms")
         return out
 
     def action(self, message: str, t: float, next_counter: int) -> TxAction | None:

@@ -140,6 +140,11 @@ class E2EChecker:
         self.last_state = state
         return state
 
+    def counts(self) -> dict[str, int]:
+        """Verdicts so far: ``{"ok", "repeated", "wrong_sequence", "error"}`` (for stats and reports)."""
+        return {"ok": self.ok, "repeated": self.repeated, "wrong_sequence": self.wrong_sequence,
+                "error": self.error}
+
     def status(self, now: float) -> E2EState:
         """TIMEOUT if the last OK frame is older than ``timeout_s``; NODATA before any frame was checked;
         otherwise the verdict on the last checked frame."""

@@ -29,8 +29,8 @@ class Stop(BaseException):
     ``except Exception`` on the way (e.g. around an encode) turns a stop into an error."""
 
 
-def install_stop_handlers() -> Callable[[], str | None]:
-    """SIGINT and SIGTERM raise :class:`Stop` in the main thread; returns a getter for the signal's name."""
+def install_stop_handlers() -> None:
+    """SIGINT and SIGTERM raise :class:`Stop` (carrying the signal's name) in the main thread, once."""
     received: list[str] = []
 
     def handler(signum: int, _frame: FrameType | None) -> None:
@@ -40,7 +40,6 @@ def install_stop_handlers() -> Callable[[], str | None]:
 
     signal.signal(signal.SIGINT, handler)
     signal.signal(signal.SIGTERM, handler)
-    return lambda: received[0] if received else None
 
 
 def block_stop_signals() -> None:
@@ -61,6 +60,46 @@ class TxCounter:
     def count(self, msg: can.Message) -> None:
         self.frames += 1
         self.bits += worst_case_frame_bits(msg.dlc)
+
+    def stats(self, wall_s: float) -> dict[str, Any]:
+        """``tx_frames``, ``tx_bits``, ``tx_errors`` and ``bus_load_pct`` over ``wall_s`` seconds."""
+        return {"tx_frames": self.frames, "tx_bits": self.bits, "tx_errors": self.errors,
+                "bus_load_pct": 100.0 * self.bits / (wall_s * BITRATE) if wall_s else None}
+
+
+@dataclass
+class EventLog:
+    """A daemon's faults and reactions: kept for its stats, said on stderr, logged to the recording."""
+
+    say: Say
+    rec: Any = None
+    events: list[tuple[float, str]] = field(default_factory=list)
+
+    def __call__(self, t: float, text: str) -> None:
+        self.events.append((t, text))
+        self.say(f"t={t:.3f} s: {text}")
+        if self.rec is not None:
+            self.rec.event(t, text)
+
+    def stats(self) -> list[dict[str, Any]]:
+        return [{"t": t, "text": x} for t, x in self.events]
+
+
+class PeakHold:
+    """The largest value of each column since the last row a decimating recorder keeps (every ``every``-th
+    row, :data:`hil.telemetry.SLOW_GROUPS`): what a 100 Hz timing trace must show of a 1 kHz loop."""
+
+    def __init__(self, width: int, every: int = 10) -> None:
+        self.peaks = [0.0] * width
+        self.every = every
+        self.rows = 0
+
+    def update(self, values: tuple[float, ...]) -> list[float]:
+        """Fold one row in and return the peaks to log with it (reset after a kept row)."""
+        out = [max(p, v) for p, v in zip(self.peaks, values)]
+        self.peaks = [0.0] * len(out) if self.rows % self.every == 0 else out
+        self.rows += 1
+        return out
 
 
 def send(bus: can.BusABC, msg: can.Message, tx: TxCounter, log: Any | None) -> bool:

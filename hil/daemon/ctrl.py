@@ -20,9 +20,9 @@ from hil.canbus.codec import DEFAULT_DBC, Codec, RxTracker
 from hil.canbus.e2e import MAX_DELTA_COUNTER, E2EState
 from hil.control.base import SpeedController
 from hil.control.node import ControllerState, CtrlNode
-from hil.daemon.common import (BITRATE, DaemonOutputs, RtChoice, Say, Stop, TxCounter,
-                               block_stop_signals, finish_outputs, install_stop_handlers,
-                               open_outputs, Transmitter)
+from hil.daemon.common import (DaemonOutputs, EventLog, PeakHold, RtChoice, Say, Stop, Transmitter,
+                               TxCounter, block_stop_signals, finish_outputs, install_stop_handlers,
+                               open_outputs)
 from hil.config import FaultEvent
 from hil.faults import TxFaults
 from hil.stats import LatencyStats
@@ -78,7 +78,7 @@ class CtrlDaemon:
         self.recoveries: list[float] = []
         self.status_ticks = 0
         self.status_misses = 0
-        self.events: list[tuple[float, str]] = []
+        self.event_log = EventLog(say)
         self.bus: can.BusABC | None = None
         self.log: Any = None
         self.rec: Any = None
@@ -86,13 +86,13 @@ class CtrlDaemon:
         self.t_start = 0.0
         self.late_last = 0.0
         self.compute_last = 0.0
-        self.block_max = [0.0, 0.0]
-        self.rec_rows = 0
+        self.timing_peaks = PeakHold(2)  # lateness, compute
 
     def _open(self) -> None:
         out = self.s.outputs
         self.bus = open_bus(self.s.bus, own_tx_ids=self.tx_ids)
         self.rec, self.log = open_outputs(out, CTRL_SIGNALS, blueprint=False)
+        self.event_log.rec = self.rec
         self.txr = Transmitter(self.bus, self.codec, ("MCU_CurrentCmd", "MCU_Status", "MCU_Timing", "MCU_Diag"),
                                self.tx_faults, self.tx, self.log)
 
@@ -107,11 +107,7 @@ class CtrlDaemon:
         return t
 
     def _event(self, text: str) -> None:
-        t = self._t_now()
-        self.events.append((t, text))
-        self.say(f"t={t:.3f} s: {text}")
-        if self.rec is not None:
-            self.rec.event(t, text)
+        self.event_log(self._t_now(), text)
 
     # ------------------------------------------------------------------------------------------ frames
     def _handle(self, msg: can.Message) -> None:
@@ -151,16 +147,10 @@ class CtrlDaemon:
         self.lateness.add(self.late_last)
         self.compute.add(self.compute_last)
         if self.rec is not None:
-            # timing is recorded every 10th row (telemetry.SLOW_GROUPS): carry the block's peaks
-            m = self.block_max
-            m[0] = max(m[0], self.late_last)
-            m[1] = max(m[1], self.compute_last)
+            m = self.timing_peaks.update((self.late_last, self.compute_last))
             self.rec.log(self._t_sim(), (
                 self.node.last_d_hat, self.node.last_sliding, m[0], m[1], 0.0,
                 m[0], float(self.status_misses), float(state), float(self.e2e_errors)))
-            if self.rec_rows % 10 == 0:
-                m[:] = [0.0, 0.0]
-            self.rec_rows += 1
 
     def _track_cycle(self, counter: int, now: float) -> None:
         """Which plant cycle k a feedback frame belongs to.
@@ -220,8 +210,8 @@ class CtrlDaemon:
                 "CtrlDg_Uptime": int(time.monotonic() - self.t_start)}, t)
 
     def _announce_faults(self) -> None:
-        for e in self.tx_faults.newly_active(self._t_sim()):
-            self._event(f"fault {e.kind} on {e.message or 'all frames'} for {e.duration_s * 1e3:g} ms")
+        for text in self.tx_faults.newly_active(self._t_sim()):
+            self._event(text)
 
     def _supervise(self) -> None:
         if self.s.lockstep or self.node.state != ControllerState.RUN:
@@ -253,7 +243,7 @@ class CtrlDaemon:
             self._supervise()
 
     def run(self) -> int:
-        stopped_by = install_stop_handlers()
+        install_stop_handlers()
         result = "completed"
         try:
             self._open()
@@ -272,25 +262,20 @@ class CtrlDaemon:
         finally:
             block_stop_signals()
             self._finish(result)
-        _ = stopped_by
         return 0
 
     def stats(self, result: str) -> dict[str, Any]:
         wall = max(1e-9, time.monotonic() - self.t_start) if self.t_start else 0.0
-        fb = self.tracker.checkers["INV_Feedback"]
         return {
             "node": "ctrl", "result": result, "mode": "lockstep" if self.s.lockstep else "realtime",
             "bus": self.s.bus, "controller": self.node.controller.name, "wall_s": wall,
             "rt": self.rt_report.summary() if self.rt_report is not None else "rt: not applied",
             "loop_lateness_us": self.lateness.to_dict(), "compute_us": self.compute.to_dict(),
             "feedback_frames": self.fb_frames, "status_misses": self.status_misses,
-            "e2e": {"ok": fb.ok, "repeated": fb.repeated, "wrong_sequence": fb.wrong_sequence,
-                    "error": fb.error},
+            "e2e": self.tracker.checkers["INV_Feedback"].counts(),
             "unknown_frames": self.tracker.unknown_frames,
             "faults_s": self.fault_times, "faults_applied": dict(self.tx_faults.applied), "recoveries_s": self.recoveries,
-            "events": [{"t": t, "text": x} for t, x in self.events],
-            "tx_frames": self.tx.frames, "tx_bits": self.tx.bits, "tx_errors": self.tx.errors,
-            "bus_load_pct": 100.0 * self.tx.bits / (wall * BITRATE) if wall else None,
+            "events": self.event_log.stats(), **self.tx.stats(wall),
         }
 
     def _finish(self, result: str) -> None:

@@ -24,9 +24,9 @@ from hil.canbus.codec import DEFAULT_DBC, Codec, RxTracker
 from hil.canbus.e2e import MAX_DELTA_COUNTER, E2EState
 from hil.clock import DeadlineLoop, MonotonicClock
 from hil.config import PlantConfig, Scenario
-from hil.daemon.common import (BITRATE, DaemonOutputs, RtChoice, Say, Stop, TxCounter,
-                               block_stop_signals, finish_outputs, install_stop_handlers,
-                               open_outputs, Transmitter)
+from hil.daemon.common import (DaemonOutputs, EventLog, PeakHold, RtChoice, Say, Stop, Transmitter,
+                               TxCounter, block_stop_signals, finish_outputs, install_stop_handlers,
+                               open_outputs)
 from hil.faults import TxFaults
 from hil.errors import BusError, PeerLostError
 from hil.plant.node import InverterState, PlantNode
@@ -84,7 +84,6 @@ class PlantDaemon:
         self.faults = TxFaults(scenario.faults, "plant")
         self.txr: Transmitter | None = None
         self.tx_ids = c.tx_ids("PLANT", "VCU")
-        self.id_cmd = c.frame_id("MCU_CurrentCmd")
         self.id_status = c.frame_id("MCU_Status")
         self.tx = TxCounter()
         self.round_trip = LatencyStats()
@@ -102,10 +101,8 @@ class PlantDaemon:
         self.cmd_e2e_errors = 0
         self.stale_commands = 0
         self.last_valid_cmd = math.inf  # set when the scenario clock starts
-        self.d_hat_bus = 0.0
-        self.sliding_bus = 0.0
         self.rx_frames = 0
-        self.events: list[tuple[float, str]] = []
+        self.event = EventLog(say)
         self.bus: can.BusABC | None = None
         self.log: Any = None
         self.rec: Any = None
@@ -117,13 +114,14 @@ class PlantDaemon:
         self.age_last = 0.0
         self.late_last = 0.0
         self.compute_last = 0.0
-        self.block_max = [0.0, 0.0, 0.0, 0.0]  # lateness, compute, round trip, frame age since the last kept row
+        self.timing_peaks = PeakHold(4)  # lateness, compute, round trip, frame age
 
     # ------------------------------------------------------------------------------------------ set-up
     def _open(self) -> None:
         out = self.s.outputs
         self.bus = open_bus(self.s.bus, own_tx_ids=self.tx_ids)
         self.rec, self.log = open_outputs(out, PLANT_SIGNALS, blueprint=True)
+        self.event.rec = self.rec
         self.txr = Transmitter(self.bus, self.codec, (
             "INV_Feedback", "VCU_SpeedRequest", "INV_Status", "INV_Timing", "SIM_GroundTruth", "INV_Diag"),
             self.faults, self.tx, self.log)
@@ -147,12 +145,6 @@ class PlantDaemon:
             self.log.write(msg)
 
     # ------------------------------------------------------------------------------------------ frames
-    def _event(self, t: float, text: str) -> None:
-        self.events.append((t, text))
-        self.say(f"t={t:.3f} s: {text}")
-        if self.rec is not None:
-            self.rec.event(t, text)
-
     def _handle(self, msg: can.Message, t_sim: float) -> None:
         self._log_rx(msg)
         now = time.monotonic()
@@ -193,14 +185,11 @@ class PlantDaemon:
                 if self.resync_count >= self.s.resync_frames:
                     node.resume()
                     self.resumes.append(t_sim)
-                    self._event(t_sim, f"inverter RUN again after {self.resync_count} valid commands")
+                    self.event(t_sim, f"inverter RUN again after {self.resync_count} valid commands")
                 else:
                     return
             node.latch(float(v["CurrentCmd_IqRef"]), float(v["CurrentCmd_IdRef"]),
                        bool(v["CurrentCmd_Enable"]))
-        elif decoded.name == "MCU_Status" and state is E2EState.OK:
-            self.d_hat_bus = float(decoded.values["CtrlSt_DistEst"])
-            self.sliding_bus = float(decoded.values["CtrlSt_Sliding"])
 
     def _faults(self) -> int:
         bits = 0
@@ -218,9 +207,8 @@ class PlantDaemon:
         node, txr = self.node, self.txr
         assert txr is not None
         t_sim = k * node.schedule.cycle_s
-        for e in self.faults.newly_active(t_sim):
-            where = e.message or "all frames"
-            self._event(t_sim, f"fault {e.kind} on {where} for {e.duration_s * 1e3:g} ms")
+        for text in self.faults.newly_active(t_sim):
+            self.event(t_sim, text)
         txr.flush_delayed()
         req = node.speed_request(k)
         if req is not None:
@@ -231,7 +219,7 @@ class PlantDaemon:
         if k % 10 == 5:
             p = node.plant
             txr.send("INV_Status", {
-                "InvSt_Vdc": p.p[7] * math.sqrt(3.0), "InvSt_State": int(node.state),
+                "InvSt_Vdc": p.vdc_v, "InvSt_State": int(node.state),
                 "InvSt_Faults": self._faults(), "InvSt_Torque": p.torque_nm}, t_sim)
             txr.send("SIM_GroundTruth", {
                 "GT_LoadTorque": p.load_nm, "GT_VehicleSpeed": max(0.0, p.vehicle_speed_kmh),
@@ -252,16 +240,17 @@ class PlantDaemon:
     def _supervise(self, k: int, t_sim: float) -> None:
         """Before cycle k: count a stale command; enter the safe state on a command timeout."""
         node = self.node
+        now = time.monotonic()
         if k == 0:  # the timeout runs from the first cycle on
-            self.last_valid_cmd = time.monotonic()
+            self.last_valid_cmd = now
         if k > 0 and not self.fresh and node.state == InverterState.RUN:
             self.stale_cycles += 1
-        if node.state == InverterState.RUN and time.monotonic() - self.last_valid_cmd > self.s.cmd_timeout_s:
+        if node.state == InverterState.RUN and now - self.last_valid_cmd > self.s.cmd_timeout_s:
             node.enter_safe_state()
             self.resync_count = 0
             self.safe_entries.append(t_sim)
-            self.safe_after_last_valid.append(time.monotonic() - self.last_valid_cmd)
-            self._event(t_sim, f"no valid command for {self.s.cmd_timeout_s * 1e3:g} ms: SAFE "
+            self.safe_after_last_valid.append(now - self.last_valid_cmd)
+            self.event(t_sim, f"no valid command for {self.s.cmd_timeout_s * 1e3:g} ms: SAFE "
                                "(gates blocked, torque 0)")
 
     def _record(self, k: int) -> None:
@@ -269,21 +258,14 @@ class PlantDaemon:
         r = node.record
         if self.rec is not None:
             loop = self.loop
-            # timing is recorded every 10th cycle (telemetry.SLOW_GROUPS): carry the block's peaks
-            m = self.block_max
-            m[0] = max(m[0], self.late_last)
-            m[1] = max(m[1], self.compute_last)
-            m[2] = max(m[2], self.rt_last)
-            m[3] = max(m[3], self.age_last)
+            m = self.timing_peaks.update((self.late_last, self.compute_last, self.rt_last, self.age_last))
             self.rec.log(r["t"][k], (
                 r["speed"][k], r["speed_ref"][k], r["iq"][k], r["id"][k], r["iq_ref"][k], r["id_ref"][k],
                 r["torque"][k], r["load_torque"][k], r["d_true"][k], r["vehicle_speed"][k], r["grade"][k],
-                node.plant.p[7] * math.sqrt(3.0), float(node.state),
+                node.plant.vdc_v, float(node.state),
                 m[0], m[1], m[2], m[3], float(loop.misses if loop else 0),
                 float(self.tracker.status("MCU_CurrentCmd", time.monotonic())),
                 float(self.cmd_e2e_errors)))
-            if k % 10 == 0:
-                m[:] = [0.0, 0.0, 0.0, 0.0]
 
     # ------------------------------------------------------------------------------------------ loops
     def _run_realtime(self) -> None:
@@ -351,7 +333,7 @@ class PlantDaemon:
                     self._handle(msg, t_sim)
 
     def run(self) -> int:
-        stopped_by = install_stop_handlers()
+        install_stop_handlers()
         rt_opts = self.s.rt.options()
         result = "completed"
         try:
@@ -382,14 +364,13 @@ class PlantDaemon:
             raise
         finally:
             block_stop_signals()
-            self._finish(result, stopped_by())
+            self._finish(result)
         return 0
 
     # ------------------------------------------------------------------------------------------ outputs
     def stats(self, result: str) -> dict[str, Any]:
         wall = max(1e-9, time.monotonic() - self.t_start) if self.t_start else 0.0
         loop = self.loop
-        cmd_checker = self.tracker.checkers["MCU_CurrentCmd"]
         return {
             "node": "plant", "result": result, "mode": "lockstep" if self.s.lockstep else "realtime",
             "bus": self.s.bus, "scenario": self.scenario.name, "cycles": self.node.k,
@@ -403,19 +384,17 @@ class PlantDaemon:
             "deadline_misses": loop.misses if loop else 0,
             "skipped_slots": [{"t": t, "n": n} for t, n in self.skips],
             "stale_command_cycles": self.stale_cycles, "stale_commands_rejected": self.stale_commands,
-            "tx_frames": self.tx.frames, "tx_bits": self.tx.bits, "tx_errors": self.tx.errors,
+            **self.tx.stats(wall),
             "rx_frames": self.rx_frames, "faults_applied": dict(self.faults.applied),
-            "e2e": {"ok": cmd_checker.ok, "repeated": cmd_checker.repeated,
-                    "wrong_sequence": cmd_checker.wrong_sequence, "error": cmd_checker.error},
+            "e2e": self.tracker.checkers["MCU_CurrentCmd"].counts(),
             "unknown_frames": self.tracker.unknown_frames,
             "safe_state_entries_s": self.safe_entries, "resumes_s": self.resumes,
             "safe_after_last_valid_command_s": self.safe_after_last_valid,
-            "events": [{"t": t, "text": x} for t, x in self.events],
-            "bus_load_pct": 100.0 * self.tx.bits / (wall * BITRATE) if wall else None,
+            "events": self.event.stats(),
             "log_error": getattr(self.log, "error", None) and str(self.log.error),
         }
 
-    def _finish(self, result: str, signal_name: str | None) -> None:
+    def _finish(self, result: str) -> None:
         errors = finish_outputs(self.s.outputs, self.node.trimmed_record(), self.rec, self.log, self.bus,
                                 self.rt_report, lambda: self.stats(result))
         if not self.t_start:  # never got going (bus or peer problem): the error line says it all

@@ -214,6 +214,11 @@ class Plant:
         return float(self.x[X_VLIM])
 
     @property
+    def vdc_v(self) -> float:
+        """The true DC-link voltage (scenario events can sag it)."""
+        return float(self.p[P_VMAX]) * math.sqrt(3.0)
+
+    @property
     def vehicle_speed_kmh(self) -> float:
         veh = self.cfg.vehicle
         return float(self.x[X_W]) * veh.wheel_radius_m / veh.gear_ratio * 3.6

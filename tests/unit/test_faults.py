@@ -53,3 +53,11 @@ def test_drop_probability_is_honoured() -> None:
     actions = [f.action("X", i * 1e-3, 0) for i in range(4000)]
     dropped = sum(1 for a in actions if a is not None and not a.send)
     assert 800 < dropped < 1200
+
+
+def test_each_fault_is_announced_once_when_it_starts() -> None:
+    f = TxFaults([ev(kind="corrupt-crc", message="INV_Feedback"), ev(kind="silence", t=2.0)], "plant")
+    assert f.newly_active(0.5) == []
+    assert f.newly_active(1.0) == ["fault corrupt-crc on INV_Feedback for 10 ms"]
+    assert f.newly_active(1.5) == []
+    assert f.newly_active(2.5) == ["fault silence on all frames for 10 ms"]
