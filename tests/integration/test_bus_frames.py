@@ -15,20 +15,13 @@ from collections import defaultdict
 import pytest
 
 from hil.canlog import read_log
+from tests.reference import crc8_sae_j1850, e2e_crc
 
 pytestmark = [pytest.mark.bus, pytest.mark.timeout(90)]
 
 PERIOD_TOL = 0.02  # median inter-arrival within 2 % of GenMsgCycleTime
 
 
-def crc8_sae_j1850(data: bytes) -> int:
-    """Bitwise CRC-8 SAE J1850, written from the standard (not hil's table-driven one)."""
-    crc = 0xFF
-    for byte in data:
-        crc ^= byte
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1D) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
-    return crc ^ 0xFF
 
 
 def test_own_crc_matches_the_standard_check_values():
@@ -85,7 +78,7 @@ def check_frames(log_path, dbc):
                 problems.append(f"{where}: {sig.name} = {v} outside [{sig.minimum}, {sig.maximum}]")
         counter_name, crc_byte = _e2e_layout(msg)
         fid = msg.frame_id
-        expect = crc8_sae_j1850(bytes((fid & 0xFF, fid >> 8)) + data[:crc_byte] + data[crc_byte + 1:])
+        expect = e2e_crc(fid, data, crc_byte)
         if data[crc_byte] != expect:
             problems.append(f"{where}: {msg.name} CRC {data[crc_byte]:#04x}, expected {expect:#04x}")
         frames[msg.name].append((frame.timestamp, values))

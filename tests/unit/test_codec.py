@@ -12,6 +12,7 @@ import pytest
 from hil.canbus.codec import DEFAULT_DBC, REQUIRED, Codec, RxTracker
 from hil.canbus.e2e import E2EState
 from hil.errors import DbcError
+from tests.reference import e2e_crc
 
 S = E2EState
 DBC_TEXT = DEFAULT_DBC.read_text()
@@ -28,15 +29,8 @@ def db():
 
 
 def ref_crc(frame_id: int, data: bytes) -> int:
-    """Bitwise CRC-8 J1850 over data ID (lo, hi) + payload without byte 0, written independently of hil."""
-    reg = 0xFF
-    for byte in bytes([frame_id & 0xFF, frame_id >> 8]) + bytes(data[1:]):
-        for i in range(7, -1, -1):
-            top = (reg >> 7) ^ ((byte >> i) & 1)
-            reg = (reg << 1) & 0xFF
-            if top:
-                reg ^= 0x1D
-    return reg ^ 0xFF
+    """The E2E CRC of a frame whose CRC sits in byte 0 (our DBC), from the independent reference."""
+    return e2e_crc(frame_id, data, 0)
 
 
 def payload_signals(db, name):

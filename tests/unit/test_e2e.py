@@ -7,20 +7,11 @@ import random
 import pytest
 
 from hil.canbus.e2e import E2EChecker, E2EState, crc8, e2e_crc
+from tests.reference import crc8_sae_j1850
 
 S = E2EState
 
 
-def crc8_bitwise(data: bytes) -> int:
-    """Independent reference: MSB-first bitwise CRC, poly 0x1D, init 0xFF, xor-out 0xFF."""
-    reg = 0xFF
-    for byte in data:
-        for i in range(7, -1, -1):
-            top = (reg >> 7) ^ ((byte >> i) & 1)
-            reg = (reg << 1) & 0xFF
-            if top:
-                reg ^= 0x1D
-    return reg ^ 0xFF
 
 
 def test_check_value():
@@ -45,7 +36,7 @@ def test_table_matches_bitwise_reference():
     for n in range(0, 12):
         for _ in range(50):
             data = bytes(rng.randrange(256) for _ in range(n))
-            assert crc8(data) == crc8_bitwise(data)
+            assert crc8(data) == crc8_sae_j1850(data)
 
 
 def test_chaining():
@@ -56,8 +47,8 @@ def test_chaining():
 def test_e2e_crc_covers_data_id_low_high_and_excludes_crc_byte():
     payload = bytes([0xAA, 0x01, 0x02, 0x03])
     # data ID 0x0060: low byte 0x60 then high byte 0x00; byte 0 (the CRC) excluded
-    assert e2e_crc(0x060, payload, 0) == crc8_bitwise(bytes([0x60, 0x00, 0x01, 0x02, 0x03]))
-    assert e2e_crc(0x710, payload, 2) == crc8_bitwise(bytes([0x10, 0x07, 0xAA, 0x01, 0x03]))
+    assert e2e_crc(0x060, payload, 0) == crc8_sae_j1850(bytes([0x60, 0x00, 0x01, 0x02, 0x03]))
+    assert e2e_crc(0x710, payload, 2) == crc8_sae_j1850(bytes([0x10, 0x07, 0xAA, 0x01, 0x03]))
     # the CRC byte's own value does not matter
     assert e2e_crc(0x060, b"\x00" + payload[1:], 0) == e2e_crc(0x060, payload, 0)
     # the data ID matters
