@@ -48,9 +48,8 @@ import os
 import struct
 import threading
 import time
-import zlib
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import IO
 
@@ -575,24 +574,32 @@ def _check_frame(msg: can.Message) -> str | None:
     return None if n == min(msg.dlc, 8) else f"dlc {msg.dlc} but {n} data bytes (truncated?)"
 
 
+def _checked(reader: Iterable[can.Message], bad_data: Callable[[str], LogError],
+             bad_frame: Callable[[str], LogError]) -> Iterator[can.Message]:
+    """The frames of a python-can reader; whatever it raises, or a frame that fails :func:`_check_frame`,
+    becomes the LogError the callbacks build from the reason (they name the file and the place)."""
+    it = iter(reader)
+    while True:
+        try:
+            msg = next(it)
+        except StopIteration:
+            return
+        except LogError:
+            raise
+        except Exception as e:  # noqa: BLE001 - python-can raises ValueError, IndexError, zlib.error...
+            raise bad_data(f"{type(e).__name__}: {e}") from None
+        why = _check_frame(msg)
+        if why:
+            raise bad_frame(why)
+        yield msg
+
+
 def _read_asc(p: Path) -> Iterator[can.Message]:
     lines = _Lines(p, "ASC")
     try:
         reader = can.ASCReader(lines, relative_timestamp=False)
-        it = iter(reader)
-        while True:
-            try:
-                msg = next(it)
-            except StopIteration:
-                return
-            except LogError:
-                raise
-            except Exception as e:  # noqa: BLE001 - python-can raises ValueError, IndexError, KeyError...
-                raise lines.bad("ASC", f"{type(e).__name__}: {e}") from None
-            why = _check_frame(msg)
-            if why:
-                raise lines.bad("ASC", why)
-            yield msg
+        bad = lambda why: lines.bad("ASC", why)  # noqa: E731
+        yield from _checked(reader, bad, bad)
     finally:
         lines.close()
 
@@ -637,19 +644,10 @@ def _read_generic(p: Path, cls: type) -> Iterator[can.Message]:
     except Exception as e:  # noqa: BLE001
         raise LogError(f"{p}: byte 0: not a readable {kind} file ({type(e).__name__}: {e})") from None
     try:
-        it = iter(reader)
-        while True:
-            try:
-                msg = next(it)
-            except StopIteration:
-                return
-            except (Exception, zlib.error) as e:  # noqa: BLE001
-                pos = _tell(reader)
-                raise LogError(f"{p}: byte {pos}: malformed {kind} data ({type(e).__name__}: {e})") from None
-            why = _check_frame(msg)
-            if why:
-                raise LogError(f"{p}: byte {_tell(reader)}: malformed {kind} frame: {why}")
-            yield msg
+        yield from _checked(
+            reader,
+            lambda why: LogError(f"{p}: byte {_tell(reader)}: malformed {kind} data ({why})"),
+            lambda why: LogError(f"{p}: byte {_tell(reader)}: malformed {kind} frame: {why}"))
     finally:
         try:
             reader.stop()
