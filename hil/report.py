@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from hil.config import PlantConfig
+from hil.control import has_observer
 
 RAD_S_PER_RPM = math.pi / 30.0
 
@@ -201,7 +202,7 @@ def _run_job(job: tuple[str, str, str]) -> tuple[tuple[str, str, str], dict, dic
     t0 = time.perf_counter()
     sig = simulate(scenario, ctrl, gains[set_name], cfg, q)
     elapsed = time.perf_counter() - t0
-    metrics = compute_metrics(sig, scenario, has_observer=ctrl == "smc-smdo")
+    metrics = compute_metrics(sig, scenario, has_observer=has_observer(ctrl))
     keep = {k: np.asarray(sig[k], dtype=np.float64) for k in FIGURE_SIGNALS if k in sig}
     return job, metrics, keep, elapsed
 
@@ -306,7 +307,7 @@ def _figures(out_dir: Path, runs: dict, sets: tuple[str, ...], controllers: tupl
     for fname, scen, title, kind in FIGURES:
         if scen not in scenarios:
             continue
-        ctrls = [c for c in controllers if kind != "disturbance" or c == "smc-smdo"]
+        ctrls = [c for c in controllers if kind != "disturbance" or has_observer(c)]
         if not ctrls:
             continue
         rows = 2 if kind in ("iq", "disturbance") else 1

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from hil.config import gain_set, load_plant_config, load_scenario, scenario_names
-from hil.control import CONTROLLERS
+from hil.control import CONTROLLERS, has_observer
 from hil.metrics import METRIC_KEYS, compute_metrics
 from hil.runner import RunOptions, choose_bus, run
 from hil.sim import simulate
@@ -45,7 +45,7 @@ def run_all(out: Path, *, controllers: Sequence[str] = CONTROLLERS, bus: str = "
             res = run(RunOptions(scenario=scenario, controller=ctrl, bus=bus, lockstep=lockstep, rt=rt,
                                  out=out / name / ctrl))
             sim = simulate(scenario, ctrl, gains, plant_cfg)
-            res["sim_metrics"] = compute_metrics(sim, scenario, has_observer=ctrl == "smc-smdo")
+            res["sim_metrics"] = compute_metrics(sim, scenario, has_observer=has_observer(ctrl))
             results.append(res)
     (out / "results.json").write_text(json.dumps(results, indent=2))
     report = out / "report.md"

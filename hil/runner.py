@@ -7,6 +7,7 @@ leaves the machine); otherwise a one-line error that says what is missing.
 
 from __future__ import annotations
 
+import json
 import random
 import signal
 import subprocess
@@ -24,6 +25,8 @@ from hil.canbus.bus import DEFAULT_MULTICAST_GROUP, vcan_available
 from hil.config import Scenario, gain_set
 from hil.errors import BusError, HilError
 from hil.metrics import compute_metrics
+from hil.control import has_observer
+from hil.signals import load as load_signals
 from hil.signals import merge, save
 
 STOP_GRACE_S = 10.0
@@ -98,11 +101,6 @@ def _tail(path: Path, n: int = 6) -> str:
     return "\n".join(lines[-n:])
 
 
-def _load_npz(path: Path) -> dict[str, np.ndarray]:
-    with np.load(path) as data:
-        return {k: data[k] for k in data.files}
-
-
 def run(opts: RunOptions, progress: Any = None) -> dict[str, Any]:
     """Run one scenario over the bus; returns the result dict (``hil run --json`` prints it)."""
     say = progress or (lambda _s: None)
@@ -119,12 +117,14 @@ def run(opts: RunOptions, progress: Any = None) -> dict[str, Any]:
         common += ["--config", str(opts.config)]
     if opts.rerun_connect:
         common += ["--rerun-connect", opts.rerun_connect]
+    scenario_arg = opts.scenario_arg or opts.scenario.name
     ctrl_cmd = _daemon_cmd("hil.cli.ctrl") + common + [
-        "--controller", opts.controller, "--scenario", opts.scenario_arg or opts.scenario.name, "--signals", str(out / "ctrl.npz"), "--stats", str(out / "ctrl.json")]
+        "--controller", opts.controller, "--scenario", scenario_arg,
+        "--signals", str(out / "ctrl.npz"), "--stats", str(out / "ctrl.json")]
     if opts.gains:
         ctrl_cmd += ["--gains", opts.gains]
     plant_cmd = _daemon_cmd("hil.cli.plant") + common + [
-        "--scenario", opts.scenario_arg or opts.scenario.name,
+        "--scenario", scenario_arg,
         "--signals", str(out / "plant.npz"), "--stats", str(out / "plant.json"),
         "--can-log", str(out / opts.can_log_name)]
     if opts.rrd:
@@ -170,15 +170,13 @@ def run(opts: RunOptions, progress: Any = None) -> dict[str, Any]:
     wall = time.monotonic() - t0
     if plant_rc != 0:
         raise HilError(f"hil-plant failed (code {plant_rc}): {_tail(out / 'plant.stderr.txt', 3)}")
-    plant_rec = _load_npz(out / "plant.npz")
+    plant_rec = load_signals(out / "plant.npz")
     ctrl_path = out / "ctrl.npz"
-    ctrl_rec = _load_npz(ctrl_path) if ctrl_path.exists() else {"k": np.zeros(0)}
+    ctrl_rec = load_signals(ctrl_path) if ctrl_path.exists() else {"k": np.zeros(0)}
     signals = merge(plant_rec, ctrl_rec)
     gains_name = gain_set(opts.gains)[0]
     save(out / "signals.npz", signals, scenario=opts.scenario.name, controller=opts.controller,
          gains=gains_name, bus=bus)
-    import json
-
     pstats = json.loads((out / "plant.json").read_text())
     cstats = json.loads((out / "ctrl.json").read_text()) if (out / "ctrl.json").exists() else {}
     c2 = out / "ctrl2.json"
@@ -189,7 +187,7 @@ def run(opts: RunOptions, progress: Any = None) -> dict[str, Any]:
     result: dict[str, Any] = {
         "scenario": opts.scenario.name, "controller": opts.controller, "gains": gains_name,
         "bus": bus, "mode": "lockstep" if opts.lockstep else "realtime",
-        "metrics": compute_metrics(signals, opts.scenario, has_observer=opts.controller == "smc-smdo"),
+        "metrics": compute_metrics(signals, opts.scenario, has_observer=has_observer(opts.controller)),
         "timing": timing_summary(pstats, cstats),
         "rt": {"plant": pstats.get("rt"), "ctrl": cstats.get("rt")},
         "events": pstats.get("events", []) + cstats.get("events", []),

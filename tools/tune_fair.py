@@ -58,7 +58,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from hil.config import DEFAULT_GAINS_CONFIG, GainSet, gain_set, load_plant_config, load_scenario  # noqa: E402
-from hil.control import CONTROLLERS, nominal_model  # noqa: E402
+from hil.control import CONTROLLERS, has_observer, nominal_model  # noqa: E402
 from hil.linear import worst_ms  # noqa: E402
 from hil.metrics import compute_metrics  # noqa: E402
 from hil.report import default_quantisers, envelope_rise_time_s  # noqa: E402
@@ -140,7 +140,7 @@ class Tuner:
         r = Result(name, gains, self.ms(name, gains), note=note)
         if not math.isfinite(r.ms):
             return r
-        obs = name == "smc-smdo"
+        obs = has_observer(name)
         m1 = compute_metrics(simulate(self.load_step, name, gains, self.cfg, self.q), self.load_step, obs)
         m2 = compute_metrics(simulate(self.speed_step, name, gains, self.cfg, self.q), self.speed_step, obs)
         self.n_sims += 2

@@ -13,7 +13,7 @@ from hil.cli.common import (EXIT_OK, add_controller_args, add_plant_args, format
 
 def _cmd_sim(args: argparse.Namespace) -> int:
     from hil.config import gain_set, load_plant_config, load_scenario
-    from hil.control import CONTROLLERS
+    from hil.control import CONTROLLERS, has_observer
     from hil.errors import ConfigError
     from hil.metrics import compute_metrics
     from hil.signals import save
@@ -25,7 +25,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     plant_cfg = load_plant_config(Path(args.config) if args.config else None)
     gains_name, gains = gain_set(args.gains, Path(args.gains_file) if args.gains_file else None)
     signals = simulate(scenario, args.controller, gains, plant_cfg)
-    metrics = compute_metrics(signals, scenario, has_observer=args.controller == "smc-smdo")
+    metrics = compute_metrics(signals, scenario, has_observer=has_observer(args.controller))
     if args.out:
         out = Path(args.out)
         save(out / "signals.npz", signals, scenario=scenario.name, controller=args.controller,

@@ -10,9 +10,15 @@ from hil.control.smdo import SlidingModeDisturbanceObserver
 from hil.errors import ConfigError
 
 CONTROLLERS = ("pi", "smc-sign", "smc-sat", "smc-smdo")
+OBSERVER_CONTROLLERS = frozenset({"smc-smdo"})
 
-__all__ = ["CONTROLLERS", "ControlOutput", "NominalModel", "SpeedController", "make_controller",
+__all__ = ["CONTROLLERS", "has_observer", "ControlOutput", "NominalModel", "SpeedController", "make_controller",
            "nominal_model"]
+
+
+def has_observer(name: str) -> bool:
+    """Whether the named controller estimates the disturbance (its d_hat is meaningful)."""
+    return name in OBSERVER_CONTROLLERS
 
 
 def nominal_model(plant: PlantConfig) -> NominalModel:
