@@ -19,19 +19,19 @@ SIGNAL_KEYS = ("t", "speed", "speed_ref", "iq", "id", "iq_ref", "torque", "load_
 
 def merge(plant: dict[str, np.ndarray], ctrl: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     n = len(plant["t"])
-    out = {key: plant[key] for key in plant}
+    out = dict(plant)
     k = ctrl["k"].astype(np.int64) if len(ctrl.get("k", ())) else np.zeros(0, dtype=np.int64)
     valid = (k >= 0) & (k < n)
-    for src, dst in (("d_hat", "d_hat"), ("sliding", "sliding"), ("ctrl_state", "ctrl_state")):
+    for name in ("d_hat", "sliding", "ctrl_state"):
         col = np.full(n, np.nan)
         if len(k):
-            col[k[valid]] = ctrl[src][valid]
+            col[k[valid]] = ctrl[name][valid]
         # hold the last value over cycles without an answer
         idx = np.where(np.isnan(col), 0, np.arange(n))
         np.maximum.accumulate(idx, out=idx)
         held = col[idx]
         held[np.isnan(held)] = 0.0
-        out[dst] = held
+        out[name] = held
     return {key: out[key] for key in SIGNAL_KEYS if key in out}
 
 

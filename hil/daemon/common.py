@@ -249,13 +249,12 @@ def finish_outputs(out: DaemonOutputs, record: dict[str, Any], rec: Any, log: An
 def close_outputs(out: DaemonOutputs, record: dict[str, Any], rec: Any, log: Any,
                   bus: can.BusABC | None) -> list[str]:
     """Save the per-cycle record, close recording, log and bus; return what could not be written."""
-    import numpy as np
+    from hil.signals import save
 
     errors: list[str] = []
     if out.signals is not None:
         try:
-            out.signals.parent.mkdir(parents=True, exist_ok=True)
-            np.savez_compressed(out.signals, **record)
+            save(out.signals, record)
         except OSError as exc:
             errors.append(f"signals {out.signals}: {exc.strerror}")
     for closer, what in ((rec, "recording"), (log, "CAN log")):
