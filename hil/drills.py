@@ -87,12 +87,13 @@ def run_drill(drill: Drill, out: Path, *, bus: str = "auto") -> dict[str, Any]:
     plant = json.loads((out / "plant.json").read_text())
     ctrl = json.loads((out / "ctrl.json").read_text())
     end = FAULT_T + FAULT_S
+    # the watched node's reaction and its end: the plant's SAFE and RUN again, or the controller's FAULT and RUN
     if drill.watch == "plant":
-        safe = _first_after(plant["safe_state_entries_s"], FAULT_T)
-        back = _first_after(plant["resumes_s"], end - 0.5 * CYCLE_S) if safe is not None else None
+        entries, exits = plant["safe_state_entries_s"], plant["resumes_s"]
     else:
-        safe = _first_after(ctrl["faults_s"], FAULT_T)
-        back = _first_after(ctrl["recoveries_s"], end - 0.5 * CYCLE_S) if safe is not None else None
+        entries, exits = ctrl["faults_s"], ctrl["recoveries_s"]
+    safe = _first_after(entries, FAULT_T)
+    back = _first_after(exits, end - 0.5 * CYCLE_S) if safe is not None else None
     return {
         "fault": drill.name, "reaction": drill.reaction, "watch": drill.watch,
         "time_to_safe_s": None if safe is None else round(safe - FAULT_T, 4),
@@ -100,8 +101,7 @@ def run_drill(drill: Drill, out: Path, *, bus: str = "auto") -> dict[str, Any]:
         # the plant itself stalled around the fault (host pause): the times measure the host, not the rig
         "plant_stalled_near_fault": sum(s["n"] for s in plant.get("skipped_slots", [])
                                         if FAULT_T - 0.01 <= s["t"] <= end + 0.02),
-        "spurious_before_fault": len([t for t in (plant["safe_state_entries_s"] if drill.watch == "plant"
-                                                  else ctrl["faults_s"]) if t < FAULT_T - 0.5 * CYCLE_S]),
+        "spurious_before_fault": len([t for t in entries if t < FAULT_T - 0.5 * CYCLE_S]),
         "plant_cycles": plant["cycles"], "plant_result": plant["result"],
     }
 
@@ -116,7 +116,7 @@ def kill_restart_drill(out: Path, *, bus: str = "auto", kill_at: float = 2.0,
     lags = plant["safe_after_last_valid_command_s"][-len(safe):] if safe else []
     back = [t for t in plant["resumes_s"] if safe and t > safe[0]]
     return {
-        "fault": "hil-ctrl killed (SIGKILL), restarted 0.5 s later",
+        "fault": f"hil-ctrl killed (SIGKILL), restarted {restart_after:g} s later",
         "reaction": "inverter SAFE; RUN once the new controller answers (3 valid commands)",
         "time_to_safe_s": round(lags[0], 4) if lags else None,
         "time_to_recovery_s": round(back[0] - safe[0], 3) if back else None,
