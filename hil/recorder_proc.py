@@ -35,7 +35,7 @@ class RecorderProcess:
     def __init__(self, *, signals: Sequence[str], recording_id: str, rrd_path: Path | None = None,
                  connect: str | None = None, blueprint: bool = True, capacity: int = 1 << 16,
                  decimation: dict[str, int] | None = None) -> None:
-        from hil.telemetry import SIGNALS
+        from hil.recording_layout import SIGNALS
 
         unknown = [s for s in signals if s not in SIGNALS]
         if unknown:
@@ -49,8 +49,8 @@ class RecorderProcess:
         self._hdr[:] = 0
         self._ring = np.ndarray((capacity, self.width), dtype=np.float64, buffer=self._shm.buf, offset=8 * _HDR)
         self._n = 0
-        self._events: Any = mp.get_context("spawn").Queue()
         ctx = mp.get_context("spawn")
+        self._events: Any = ctx.Queue()
         self._proc = ctx.Process(target=_child_main, name="hil-recorder", daemon=False, args=(
             self._shm.name, self.signals, capacity, recording_id, str(rrd_path) if rrd_path else None,
             connect, blueprint, self._events, os.getpid(), decimation))

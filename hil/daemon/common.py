@@ -87,7 +87,7 @@ class EventLog:
 
 class PeakHold:
     """The largest value of each column since the last row a decimating recorder keeps (every ``every``-th
-    row, :data:`hil.telemetry.SLOW_GROUPS`): what a 100 Hz timing trace must show of a 1 kHz loop."""
+    row, :data:`hil.recording_layout.SLOW_GROUPS`): what a 100 Hz timing trace must show of a 1 kHz loop."""
 
     def __init__(self, width: int, every: int = 10) -> None:
         self.peaks = [0.0] * width
@@ -220,7 +220,7 @@ def open_outputs(out: DaemonOutputs, signals: tuple[str, ...], *, blueprint: boo
         log = CanLogWriter(out.can_log)
     if out.rrd is not None or out.rerun_connect is not None:
         from hil.recorder_proc import RecorderProcess
-        from hil.telemetry import SLOW_GROUPS
+        from hil.recording_layout import SLOW_GROUPS
 
         rec = RecorderProcess(signals=signals, recording_id=out.recording_id or str(uuid.uuid4()),
                               rrd_path=out.rrd, connect=out.rerun_connect, blueprint=blueprint,
