@@ -29,9 +29,6 @@ class _Frozen(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
 
-Positive = Field(gt=0)
-
-
 # --------------------------------------------------------------------------------------------- plant
 class MotorParams(_Frozen):
     """dq PMSM parameters (paper Table 1)."""
@@ -118,6 +115,9 @@ class PlantConfig(_Frozen):
             raise ValueError("simulation.substep_hz must be an integer multiple of current_loop.rate_hz")
         if abs(cyc - round(cyc)) > 1e-9 or round(cyc) < 1:
             raise ValueError("current_loop.rate_hz must be an integer multiple of simulation.cycle_hz")
+        if self.inverter.pwm_hz != self.current_loop.rate_hz:
+            raise ValueError("inverter.pwm_hz must equal current_loop.rate_hz: the current loop runs once per "
+                             "PWM period, and that period is the modelled voltage delay")
         return self
 
 

@@ -62,8 +62,9 @@ class TxCounter:
         self.bits += worst_case_frame_bits(msg.dlc)
 
     def stats(self, wall_s: float) -> dict[str, Any]:
-        """``tx_frames``, ``tx_bits``, ``tx_errors`` and ``bus_load_pct`` over ``wall_s`` seconds."""
+        """``tx_frames``, ``tx_bits``, ``tx_errors``, ``tx_last_error`` and ``bus_load_pct`` over ``wall_s``."""
         return {"tx_frames": self.frames, "tx_bits": self.bits, "tx_errors": self.errors,
+                "tx_last_error": self.last_error or None,
                 "bus_load_pct": 100.0 * self.bits / (wall_s * BITRATE) if wall_s else None}
 
 
@@ -297,7 +298,6 @@ class Transmitter:
         self.tx = tx
         self.log = log
         self.delayed: list[tuple[float, can.Message]] = []
-        self.dropped = 0
 
     def send(self, name: str, values: dict[str, Any], t_sim: float) -> tuple[can.Message | None, int]:
         """Send ``name``; returns (the frame, or None if a fault swallowed it, and its alive counter)."""
@@ -310,7 +310,6 @@ class Transmitter:
             send(self.bus, msg, self.tx, self.log)
             return msg, counter
         if not act.send:
-            self.dropped += 1
             if act.advance_counter:
                 enc.next_counter = (counter + 1) % 16
             return None, counter

@@ -11,7 +11,6 @@ named by the module constants below; the Python class is a thin typed wrapper.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
@@ -118,15 +117,6 @@ def run_cycle(x: np.ndarray, p: np.ndarray, iq_ref: float, id_ref: float, enable
     x[X_T] += n_cur * n_sub * h
 
 
-@dataclass(frozen=True)
-class PlantSample:
-    """What the plant's sensors see at the start of a cycle."""
-
-    speed_rpm: float
-    iq_a: float
-    id_a: float
-
-
 class Plant:
     """The emulated power world. ``load`` is ``"bench"`` (torque profile) or ``"vehicle"`` (road load)."""
 
@@ -178,10 +168,6 @@ class Plant:
             self.p[P_VMAX] = vdc_v / math.sqrt(3.0)
 
     # ------------------------------------------------------------------ sensing
-    def sample(self) -> PlantSample:
-        x = self.x
-        return PlantSample(x[X_W] * RPM_PER_RAD_S, x[X_IQ], x[X_ID])
-
     @property
     def speed_rad_s(self) -> float:
         return float(self.x[X_W])

@@ -74,3 +74,11 @@ def test_bad_plant_config_names_key(capsys: pytest.CaptureFixture[str], tmp_path
     path.write_text("motor:\n  rs_ohm: -1\n")
     rc, _, err = run_cli(capsys, "sim", "paper-speed-step", "--config", str(path))
     assert rc == 2 and "motor.rs_ohm" in err and "greater than 0" in err
+
+
+def test_pwm_rate_must_be_the_current_loop_rate(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    # the model's voltage delay is one current-loop period: a different PWM rate would be silently ignored
+    path = tmp_path / "plant.yaml"
+    path.write_text("inverter:\n  pwm_hz: 16000\n")
+    rc, _, err = run_cli(capsys, "sim", "paper-speed-step", "--config", str(path))
+    assert rc == 2 and "inverter.pwm_hz must equal current_loop.rate_hz" in err and err.count("\n") == 1
