@@ -8,7 +8,7 @@
 # from the paper itself (with its table and row cited in the commit).
 #
 # `scenario` says which of our scenarios (config/scenarios/) measures the row; `metric` is a key of
-# hil.metrics.METRIC_KEYS (definitions there: e.g. recovery = back within ±10 rpm and staying there).
+# hil.analysis.metrics.METRIC_KEYS (definitions there: e.g. recovery = back within ±10 rpm and staying there).
 # The paper does not define its metrics; ours may differ from its definitions.
 source: >-
   Paper Table 2 (SMC with a sliding-mode disturbance observer vs PI / conventional SMC for an EV PMSM

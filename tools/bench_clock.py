@@ -64,8 +64,8 @@ from typing import Any
 if __package__ in (None, ""):  # run as a script: make the repository importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from hil.clock import DeadlineLoop, MonotonicClock  # noqa: E402
-from hil.rt import RtOptions, apply_rt  # noqa: E402
+from hil.realtime.clock import DeadlineLoop, MonotonicClock  # noqa: E402
+from hil.realtime.rt import RtOptions, apply_rt  # noqa: E402
 
 _NONE = RtOptions(
     fifo_priority=None, cpu=None, mlock=False, gc_mode="default", keep_awake="none", timer_slack_ns=None

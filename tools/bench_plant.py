@@ -268,8 +268,8 @@ def c_loop(cycles: int, repeats: int, workdir: Path) -> tuple[float, float, list
 def simulate_rtf(repeat: int) -> dict[str, tuple[float, float, float, str]]:
     from hil.config import gain_set, load_plant_config, load_scenario
     from hil.control import CONTROLLERS
-    from hil.report import default_quantisers
-    from hil.sim import simulate
+    from hil.app.report import default_quantisers
+    from hil.app.sim import simulate
 
     cfg = load_plant_config()
     _, gains = gain_set("fair")

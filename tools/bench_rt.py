@@ -16,7 +16,7 @@ Usage::
 - ``rt-dma``: ``rt`` plus ``--dma-latency``;
 - ``rt-split``: ``rt`` with hil-ctrl on cpu0 instead (each daemon with its own spinner; diagnostic only).
 
-Every run goes through :func:`hil.runner.run` with ``bus="auto"`` (a private network namespace with
+Every run goes through :func:`hil.app.runner.run` with ``bus="auto"`` (a private network namespace with
 udp_multicast on this kernel, vcan0 where it exists), exactly as ``hil run`` does, recording to Rerun unless
 ``--no-rrd``. The scenario is written on the fly: ``paper-load-step`` stretched to ``--seconds`` (speed step
 to 3000 rpm at t = 0, the load alternating 0 / 40 N*m every ``--load-period`` s from t = 1 s). Repeats are
@@ -112,7 +112,7 @@ if __package__ in (None, ""):  # run as a script: make the repository importable
 
 from hil.config import load_scenario  # noqa: E402
 from hil.errors import HilError  # noqa: E402
-from hil.runner import RunOptions, run  # noqa: E402
+from hil.app.runner import RunOptions, run  # noqa: E402
 
 VARIANTS: dict[str, dict[str, Any]] = {
     "no-rt": {"rt": False},

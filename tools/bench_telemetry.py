@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Cost of recording in the 1 kHz loop: hil.telemetry.Recorder.log and hil.canlog.CanLogWriter.write.
+"""Cost of recording in the 1 kHz loop: hil.record.telemetry.Recorder.log and hil.record.canlog.CanLogWriter.write.
 
   1. free-running: ``log`` with 20 signals for 60 s of sim time (60 000 rows) as fast as possible;
   2. paced: a 1 kHz deadline loop (sleep to 200 µs before the deadline, then spin) for ~10 s, logging one row
@@ -26,8 +26,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import can  # noqa: E402
 
-from hil import telemetry  # noqa: E402
-from hil.canlog import CanLogWriter  # noqa: E402
+from hil.record import telemetry  # noqa: E402
+from hil.record.canlog import CanLogWriter  # noqa: E402
 
 SIGNALS = [
     "speed/actual_rpm",

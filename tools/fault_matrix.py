@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Run every fault drill of hil/drills.py in real time over the bus and print the README's fault table.
+"""Run every fault drill of hil/app/drills.py in real time over the bus and print the README's fault table.
 
     python tools/fault_matrix.py [--out DIR] [--json]
 
@@ -16,8 +16,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from hil.drills import markdown_table, run_matrix  # noqa: E402
-from hil.runner import choose_bus  # noqa: E402
+from hil.app.drills import markdown_table, run_matrix  # noqa: E402
+from hil.app.runner import choose_bus  # noqa: E402
 
 
 def main() -> int:

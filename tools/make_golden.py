@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Regenerate the golden CAN log for the replay regression tests (tests/data/).
 
-Runs ``hil run paper-load-step --lockstep --controller smc-smdo`` (through :func:`hil.runner.run`, which
+Runs ``hil run paper-load-step --lockstep --controller smc-smdo`` (through :func:`hil.app.runner.run`, which
 enters a private network namespace for udp_multicast when there is no vcan0) and keeps the plant's
 ``bus.log`` (candump) as ``tests/data/golden_smc_smdo_lockstep.log``.
 
@@ -69,11 +69,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out-dir", type=Path, default=ROOT / "tests" / "data")
     args = ap.parse_args(argv)
 
-    from hil.canlog import read_log
+    from hil.record.canlog import read_log
     from hil.config import CONFIG_DIR, gain_set, load_plant_config, load_scenario
     from hil.control import make_controller, nominal_model
-    from hil.replay import rerun_controller
-    from hil.runner import RunOptions, run
+    from hil.app.replay import rerun_controller
+    from hil.app.runner import RunOptions, run
 
     out_dir: Path = args.out_dir
     out_dir.mkdir(parents=True, exist_ok=True)

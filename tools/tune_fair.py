@@ -2,11 +2,11 @@
 """Tune the `fair` gain set (and calibrate the `paper` set) in config/controllers.yaml.
 
 Fair (DESIGN.md §1): every linearised loop — 1 ms sampling plus one cycle of command delay, the exact
-10 kHz current loop, boundary layers taken as gains k3/phi, the SMDO linear (see hil/linear.py) — keeps
+10 kHz current loop, boundary layers taken as gains k3/phi, the SMDO linear (see hil/analysis/linear.py) — keeps
 a sensitivity peak Ms <= 1.6, broken at the plant input *and* at the measured speed (they coincide for
 PI and SMC; for SMC-SMDO, whose observer also feeds back the measured iq, the speed break is the
-stricter one: hil.linear.worst_ms); within that, each controller's gains are
-searched for the smallest speed drop on `paper-load-step` (from hil.sim.simulate, the same code and
+stricter one: hil.analysis.linear.worst_ms); within that, each controller's gains are
+searched for the smallest speed drop on `paper-load-step` (from hil.app.sim.simulate, the same code and
 frame quantisation as the daemons). Extras every candidate must meet:
 
 - the rise time on `paper-speed-step` stays within 5 % of the torque-envelope limit (hard);
@@ -59,10 +59,10 @@ sys.path.insert(0, str(ROOT))
 
 from hil.config import DEFAULT_GAINS_CONFIG, GainSet, gain_set, load_plant_config, load_scenario  # noqa: E402
 from hil.control import CONTROLLERS, has_observer, nominal_model  # noqa: E402
-from hil.linear import worst_ms  # noqa: E402
-from hil.metrics import compute_metrics  # noqa: E402
-from hil.report import default_quantisers, envelope_rise_time_s  # noqa: E402
-from hil.sim import simulate  # noqa: E402
+from hil.analysis.linear import worst_ms  # noqa: E402
+from hil.analysis.metrics import compute_metrics  # noqa: E402
+from hil.app.report import default_quantisers, envelope_rise_time_s  # noqa: E402
+from hil.app.sim import simulate  # noqa: E402
 
 MS_MAX = 1.6
 OVERSHOOT_MAX_PCT = 5.0

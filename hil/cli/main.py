@@ -15,9 +15,9 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     from hil.config import gain_set, load_plant_config, load_scenario
     from hil.control import CONTROLLERS, has_observer
     from hil.errors import ConfigError
-    from hil.metrics import compute_metrics
-    from hil.signals import save
-    from hil.sim import simulate
+    from hil.analysis.metrics import compute_metrics
+    from hil.record.signals import save
+    from hil.app.sim import simulate
 
     if args.controller not in CONTROLLERS:
         raise ConfigError(f"unknown controller {args.controller!r} (known: {', '.join(CONTROLLERS)})")
@@ -47,7 +47,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from hil.config import gain_set, load_scenario
     from hil.control import CONTROLLERS
     from hil.errors import ConfigError
-    from hil.runner import RunOptions, run
+    from hil.app.runner import RunOptions, run
 
     if args.controller not in CONTROLLERS:
         raise ConfigError(f"unknown controller {args.controller!r} (known: {', '.join(CONTROLLERS)})")
@@ -80,7 +80,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _cmd_run_all(args: argparse.Namespace) -> int:
     from hil.control import CONTROLLERS
     from hil.errors import ConfigError
-    from hil.runall import run_all
+    from hil.app.runall import run_all
 
     controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
     bad = [c for c in controllers if c not in CONTROLLERS]
@@ -94,7 +94,7 @@ def _cmd_run_all(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from hil.report import write_report
+    from hil.app.report import write_report
 
     path = write_report(Path(args.out), progress=not args.quiet)
     print(f"report: {path}")

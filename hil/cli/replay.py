@@ -109,7 +109,7 @@ def _codec(args: argparse.Namespace) -> Any:
 def _timed(args: argparse.Namespace) -> int:
     from hil.canbus.bus import open_bus
     from hil.errors import ConfigError
-    from hil.replay import Replayer, load_frames, parse_ids, select_frames, sender_ids, stop_signals
+    from hil.app.replay import Replayer, load_frames, parse_ids, select_frames, sender_ids, stop_signals
 
     if args.count is not None and args.count < 1:
         raise ConfigError(f"--count must be >= 1, got {args.count}")
@@ -148,7 +148,7 @@ def _timed(args: argparse.Namespace) -> int:
     undo = None
     try:
         if args.rt:
-            from hil.rt import RtOptions, apply_rt
+            from hil.realtime.rt import RtOptions, apply_rt
 
             undo = _sched_state()
             rt_report = apply_rt(RtOptions(fifo_priority=RT_PRIORITY, cpu=None, keep_awake="none"))
@@ -198,7 +198,7 @@ def _rerun(args: argparse.Namespace) -> int:
     from hil.config import gain_set, load_plant_config
     from hil.control import CONTROLLERS, make_controller, nominal_model
     from hil.errors import ConfigError
-    from hil.replay import load_frames, rerun_controller
+    from hil.app.replay import load_frames, rerun_controller
 
     name = args.rerun_controller
     if name not in CONTROLLERS:
@@ -224,7 +224,7 @@ def _rerun(args: argparse.Namespace) -> int:
 
 
 def cmd_view(args: argparse.Namespace) -> int:
-    from hil.telemetry import view
+    from hil.record.telemetry import view
 
     p = Path(args.path)
     target = p / "run.rrd" if p.is_dir() else p

@@ -14,7 +14,7 @@ from typing import Any
 
 import can
 
-from hil.rt import RtOptions
+from hil.realtime.rt import RtOptions
 
 BITRATE = 500_000
 
@@ -88,7 +88,7 @@ class EventLog:
 
 class PeakHold:
     """The largest value of each column since the last row a decimating recorder keeps (every ``every``-th
-    row, :data:`hil.recording_layout.SLOW_GROUPS`): what a 100 Hz timing trace must show of a 1 kHz loop."""
+    row, :data:`hil.record.layout.SLOW_GROUPS`): what a 100 Hz timing trace must show of a 1 kHz loop."""
 
     def __init__(self, width: int, every: int = 10) -> None:
         self.peaks = [0.0] * width
@@ -216,12 +216,12 @@ def open_outputs(out: DaemonOutputs, signals: tuple[str, ...], *, blueprint: boo
 
     log = rec = None
     if out.can_log is not None:
-        from hil.canlog import CanLogWriter
+        from hil.record.canlog import CanLogWriter
 
         log = CanLogWriter(out.can_log)
     if out.rrd is not None or out.rerun_connect is not None:
-        from hil.recorder_proc import RecorderProcess
-        from hil.recording_layout import SLOW_GROUPS
+        from hil.record.recorder_proc import RecorderProcess
+        from hil.record.layout import SLOW_GROUPS
 
         rec = RecorderProcess(signals=signals, recording_id=out.recording_id or str(uuid.uuid4()),
                               rrd_path=out.rrd, connect=out.rerun_connect, blueprint=blueprint,
@@ -250,7 +250,7 @@ def finish_outputs(out: DaemonOutputs, record: dict[str, Any], rec: Any, log: An
 def close_outputs(out: DaemonOutputs, record: dict[str, Any], rec: Any, log: Any,
                   bus: can.BusABC | None) -> list[str]:
     """Save the per-cycle record, close recording, log and bus; return what could not be written."""
-    from hil.signals import save
+    from hil.record.signals import save
 
     errors: list[str] = []
     if out.signals is not None:
@@ -320,7 +320,7 @@ class Transmitter:
             counter = act.counter
         msg = enc.encode(clamped, counter=act.counter, corrupt_crc=act.corrupt_crc)
         if act.corrupt_payload:
-            from hil.faults import flip_payload_bit
+            from hil.node.faults import flip_payload_bit
 
             flip_payload_bit(msg.data)
         if act.delay_s > 0:

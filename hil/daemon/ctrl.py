@@ -19,13 +19,13 @@ from hil.canbus.bus import open_bus
 from hil.canbus.codec import DEFAULT_DBC, Codec, RxTracker
 from hil.canbus.e2e import MAX_DELTA_COUNTER, E2EState
 from hil.control.base import SpeedController
-from hil.control.node import ControllerState, CtrlNode
+from hil.node.ctrl import ControllerState, CtrlNode
 from hil.daemon.common import (DaemonOutputs, EventLog, PeakHold, RtChoice, Say, Stop, Transmitter,
                                TxCounter, block_stop_signals, finish_outputs, install_stop_handlers,
                                open_outputs)
 from hil.config import FaultEvent
-from hil.faults import TxFaults
-from hil.stats import LatencyStats
+from hil.node.faults import TxFaults
+from hil.realtime.stats import LatencyStats
 
 CTRL_SIGNALS = (
     "observer/d_hat_nm", "observer/sliding",
@@ -251,7 +251,7 @@ class CtrlDaemon:
                      f"{'lock-step' if self.s.lockstep else 'real time'}")
             rt_opts = self.s.rt.options()
             if rt_opts is not None and not self.s.lockstep:
-                from hil.rt import apply_rt
+                from hil.realtime.rt import apply_rt
 
                 self.rt_report = apply_rt(rt_opts)
                 self.say(self.rt_report.summary())

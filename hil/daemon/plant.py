@@ -22,15 +22,15 @@ import can
 from hil.canbus.bus import open_bus
 from hil.canbus.codec import DEFAULT_DBC, Codec, RxTracker
 from hil.canbus.e2e import MAX_DELTA_COUNTER, E2EState
-from hil.clock import DeadlineLoop, MonotonicClock
+from hil.realtime.clock import DeadlineLoop, MonotonicClock
 from hil.config import PlantConfig, Scenario
 from hil.daemon.common import (DaemonOutputs, EventLog, PeakHold, RtChoice, Say, Stop, Transmitter,
                                TxCounter, block_stop_signals, finish_outputs, install_stop_handlers,
                                open_outputs)
-from hil.faults import TxFaults
+from hil.node.faults import TxFaults
 from hil.errors import BusError, PeerLostError
-from hil.plant.node import InverterState, PlantNode
-from hil.stats import LatencyStats
+from hil.node.plant import InverterState, PlantNode
+from hil.realtime.stats import LatencyStats
 
 PLANT_SIGNALS = (
     "speed/actual_rpm", "speed/reference_rpm",
@@ -342,7 +342,7 @@ class PlantDaemon:
                      f"load {self.scenario.load}), {'lock-step' if self.s.lockstep else 'real time'}")
             self._wait_for_controller()
             if rt_opts is not None and not self.s.lockstep:
-                from hil.rt import apply_rt
+                from hil.realtime.rt import apply_rt
 
                 self.rt_report = apply_rt(rt_opts)
                 self.say(self.rt_report.summary())

@@ -1,7 +1,7 @@
 """Fixtures for the cross-process bus tests: runs of the daemon pair, the in-process reference, the DBC.
 
 Runs are expensive (2-5 s each), so the ones several tests read are made once per session and cached:
-``lockstep_run(controller)`` and ``realtime_run(attempt)`` (``hil run`` through :func:`hil.runner.run`,
+``lockstep_run(controller)`` and ``realtime_run(attempt)`` (``hil run`` through :func:`hil.app.runner.run`,
 each on a bus of its own); ``held_realtime_run()`` is the first real-time run that held real time. ``daemons``
 starts ``hil-plant``/``hil-ctrl`` processes directly and kills whatever is still running when the test ends,
 so no process outlives its test (not even after a timeout).
@@ -41,7 +41,7 @@ class BusRun:
 
     @property
     def signals(self) -> dict[str, np.ndarray]:
-        from hil.signals import load
+        from hil.record.signals import load
 
         return load(self.out / "signals.npz")
 
@@ -68,8 +68,8 @@ def dbc():
 def sim_reference(scenario) -> Callable[[str], tuple[dict[str, np.ndarray], dict[str, Any]]]:
     """``hil sim`` of the scenario per controller (default gains): (signals, metrics), cached."""
     from hil.config import gain_set, load_plant_config
-    from hil.metrics import compute_metrics
-    from hil.sim import simulate
+    from hil.analysis.metrics import compute_metrics
+    from hil.app.sim import simulate
 
     cache: dict[str, tuple[dict[str, np.ndarray], dict[str, Any]]] = {}
 
@@ -85,7 +85,7 @@ def sim_reference(scenario) -> Callable[[str], tuple[dict[str, np.ndarray], dict
 
 
 def _run_pair(bus: str, scenario, controller: str, out: Path, *, lockstep: bool) -> BusRun:
-    from hil.runner import RunOptions, run
+    from hil.app.runner import RunOptions, run
 
     result = run(RunOptions(scenario=scenario, controller=controller, bus=bus, lockstep=lockstep, out=out,
                             rrd=False))

@@ -14,7 +14,7 @@ from collections import defaultdict
 
 import pytest
 
-from hil.canlog import read_log
+from hil.record.canlog import read_log
 from tests.reference import crc8_sae_j1850, e2e_crc
 
 pytestmark = [pytest.mark.bus, pytest.mark.timeout(90)]

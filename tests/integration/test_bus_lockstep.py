@@ -1,6 +1,6 @@
 """Lock-step over a real bus reproduces the in-process simulation (`hil sim`) for every controller.
 
-Both daemons run as processes (`hil run --lockstep`, via :func:`hil.runner.run`) and exchange real frames;
+Both daemons run as processes (`hil run --lockstep`, via :func:`hil.app.runner.run`) and exchange real frames;
 the in-process simulation runs the same plant and controller code with the same DBC quantisation and the
 same one-cycle timing. The two must agree: signals to 1e-9 (today they are bit-identical), metrics equal.
 """

@@ -25,7 +25,7 @@ import pytest
 
 from hil.canbus import netns
 from hil.canbus.bus import vcan_available
-from hil.canlog import read_log
+from hil.record.canlog import read_log
 from tests.integration.conftest import REPO, SCENARIO, Daemons, wait_for
 
 pytestmark = [pytest.mark.bus, pytest.mark.timeout(90)]

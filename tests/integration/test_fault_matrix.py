@@ -1,5 +1,5 @@
 """The fault matrix: every fault kind over the real cross-process bus, in real time, with the measured time
-to safe state and to recovery asserted against the configured timeouts (hil/drills.py has the bounds).
+to safe state and to recovery asserted against the configured timeouts (hil/app/drills.py has the bounds).
 
 Times are scenario time (the plant's cycle count). A host stall that makes the loop miss its own deadlines
 right at the fault can add a cycle or two, so a drill is repeated (up to twice) when the plant skipped slots
@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from hil.drills import CYCLE_S, DRILLS, FAULT_S, FAULT_T, kill_restart_drill, run_drill
+from hil.app.drills import CYCLE_S, DRILLS, FAULT_S, FAULT_T, kill_restart_drill, run_drill
 
 TIMEOUT_S = 5e-3  # the daemons' default --cmd-timeout-ms / --fb-timeout-ms
 RESYNC_FRAMES = 3
@@ -58,7 +58,7 @@ def test_killing_the_controller_puts_the_plant_in_safe_state_and_a_restart_resum
     assert row["time_to_safe_s"] is not None and row["time_to_safe_s"] <= TIMEOUT_S + CYCLE_S + SLACK_S, row
     assert row["resume_t"] is not None, f"the restarted controller never took over: {row}"
     # the recording shows both: the inverter state goes RUN -> SAFE -> RUN, and the events are logged
-    from hil.telemetry import read_events, read_recording, verify_recording
+    from hil.record.telemetry import read_events, read_recording, verify_recording
 
     ok, msg = verify_recording(Path(row["rrd"]))
     assert ok, msg

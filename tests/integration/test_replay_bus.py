@@ -26,7 +26,7 @@ import pytest
 
 from hil.canbus.bus import open_bus
 from hil.canbus.codec import Codec
-from hil.canlog import read_log
+from hil.record.canlog import read_log
 from hil.cli.main import main
 
 pytestmark = [pytest.mark.bus, pytest.mark.timeout(120)]

@@ -1,4 +1,4 @@
-"""hil.canlog: round trips per format, canplayer/cantools compatibility, bad logs, full disk."""
+"""hil.record.canlog: round trips per format, canplayer/cantools compatibility, bad logs, full disk."""
 
 from __future__ import annotations
 
@@ -13,8 +13,8 @@ from pathlib import Path
 import can
 import pytest
 
-from hil import canlog
-from hil.canlog import SUPPORTED_SUFFIXES, CanLogWriter, read_log
+from hil.record import canlog
+from hil.record.canlog import SUPPORTED_SUFFIXES, CanLogWriter, read_log
 from hil.errors import LogError
 
 T0 = 1_700_000_000.123456

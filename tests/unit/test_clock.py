@@ -11,8 +11,8 @@ import time
 
 import pytest
 
-from hil import rt
-from hil.clock import Clock, DeadlineLoop, MonotonicClock, SimClock, Tick
+from hil.realtime import rt
+from hil.realtime.clock import Clock, DeadlineLoop, MonotonicClock, SimClock, Tick
 
 P = 1e-3
 
@@ -262,7 +262,7 @@ def test_default_keep_awake_is_idle_spinner() -> None:
 
 _CHILD = """
 import sys, time
-from hil import rt
+from hil.realtime import rt
 rep = rt.apply_rt(rt.RtOptions(fifo_priority=None, cpu=None, mlock=False, gc_mode="default",
                                timer_slack_ns=None, keep_awake="idle-spinner"))
 print(rep.spinner_pid, flush=True)
@@ -343,7 +343,7 @@ def test_monotonic_clock_spin_yield(monkeypatch: pytest.MonkeyPatch) -> None:
 
 
 def test_catch_up_moves_a_late_wake_to_the_clock_slot_and_counts_the_misses() -> None:
-    from hil.clock import DeadlineLoop, SimClock
+    from hil.realtime.clock import DeadlineLoop, SimClock
 
     clock = SimClock()
     loop = DeadlineLoop(0.001, clock, start=0.0)

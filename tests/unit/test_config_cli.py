@@ -11,7 +11,7 @@ import pytest
 from hil.cli.main import main
 from hil.config import load_scenario
 from hil.errors import ConfigError
-from hil.metrics import METRIC_KEYS
+from hil.analysis.metrics import METRIC_KEYS
 
 
 def run_cli(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:

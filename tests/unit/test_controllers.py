@@ -12,8 +12,8 @@ from hil.config import gain_set, load_plant_config, load_scenario
 from hil.control import CONTROLLERS, make_controller, nominal_model
 from hil.control.smdo import SlidingModeDisturbanceObserver
 from hil.errors import ConfigError
-from hil.metrics import compute_metrics
-from hil.sim import simulate
+from hil.analysis.metrics import compute_metrics
+from hil.app.sim import simulate
 
 CFG = load_plant_config()
 RAD = 2 * math.pi / 60

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from hil.canbus.e2e import MAX_DELTA_COUNTER, E2EChecker, E2EState
 from hil.config import FaultEvent
-from hil.faults import SKIP_STEP, TxFaults
+from hil.node.faults import SKIP_STEP, TxFaults
 
 
 def ev(**kw) -> FaultEvent:

@@ -1,4 +1,4 @@
-"""hil.linear: the linearised speed loops and their sensitivity peaks, against independent expectations."""
+"""hil.analysis.linear: the linearised speed loops and their sensitivity peaks, against independent expectations."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 from hil.config import GainSet, PlantConfig, gain_set, load_plant_config
 from hil.control import make_controller, nominal_model
 from hil.control.base import RAD_S_PER_RPM
-from hil.linear import (Loop, loop, pi_equivalent, pi_ss, plant_model, sensitivity_peak, smc_ss,
+from hil.analysis.linear import (Loop, loop, pi_equivalent, pi_ss, plant_model, sensitivity_peak, smc_ss,
                         worst_ms)
 from hil.plant.system import Plant
 

@@ -20,12 +20,12 @@ import yaml
 
 from hil.canbus.bus import open_bus
 from hil.canbus.codec import Codec
-from hil.canlog import CanLogWriter, read_log
+from hil.record.canlog import CanLogWriter, read_log
 from hil.cli.main import main
-from hil.clock import SimClock
+from hil.realtime.clock import SimClock
 from hil.config import gain_set, load_plant_config
 from hil.control import make_controller, nominal_model
-from hil.replay import Replayer, load_frames, rerun_controller
+from hil.app.replay import Replayer, load_frames, rerun_controller
 
 ROOT = Path(__file__).resolve().parents[2]
 DATA = ROOT / "tests" / "data"

@@ -1,4 +1,4 @@
-"""hil.report: the torque envelope against analytic cases, the paper table, and a reduced report."""
+"""hil.app.report: the torque envelope against analytic cases, the paper table, and a reduced report."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from hil.config import load_plant_config
-from hil.report import (RAD_S_PER_RPM, corner_speed_rpm, envelope_rise_time_s, envelope_time_s,
+from hil.app.report import (RAD_S_PER_RPM, corner_speed_rpm, envelope_rise_time_s, envelope_time_s,
                         load_paper_table2, max_iq_a, max_torque_nm, vdc_needed_v, write_report)
 
 

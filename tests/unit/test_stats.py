@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from hil.stats import LatencyStats, _bucket, _bucket_value
+from hil.realtime.stats import LatencyStats, _bucket, _bucket_value
 
 QS = (50.0, 99.0, 99.9)
 

@@ -1,4 +1,4 @@
-"""hil.telemetry against independent expectations: exact read-back, SIGTERM, merge, viewer link, errors."""
+"""hil.record.telemetry against independent expectations: exact read-back, SIGTERM, merge, viewer link, errors."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
-from hil import telemetry as T
+from hil.record import telemetry as T
 from hil.errors import RecordingError
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -214,7 +214,7 @@ CHILD = textwrap.dedent(
     """
     import signal, sys, time
     from pathlib import Path
-    from hil.telemetry import Recorder
+    from hil.record.telemetry import Recorder
 
     def on_term(signum, frame):
         raise SystemExit(0)
@@ -446,8 +446,8 @@ RT_CHILD = textwrap.dedent(
     """
     import os, sys, threading
     from pathlib import Path
-    from hil.telemetry import Recorder
-    from hil.canlog import CanLogWriter
+    from hil.record.telemetry import Recorder
+    from hil.record.canlog import CanLogWriter
     os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(5))
     rec = Recorder(signals=["speed/actual_rpm"], recording_id="rt", rrd_path=Path(sys.argv[1]) / "rt.rrd")
     w = CanLogWriter(Path(sys.argv[1]) / "rt.log")
@@ -509,7 +509,7 @@ BLACKHOLE_CHILD = textwrap.dedent(
     """
     import socket, sys, threading, time
     from pathlib import Path
-    from hil.telemetry import Recorder
+    from hil.record.telemetry import Recorder
     srv = socket.socket(); srv.bind(("127.0.0.1", 0)); srv.listen(8)  # accepts TCP, never speaks HTTP/2
     conns = []
     threading.Thread(target=lambda: [conns.append(srv.accept()) for _ in iter(int, 1)], daemon=True).start()

@@ -97,8 +97,8 @@ import rerun.blueprint as rrb
 from rerun.chunk import RrdReader
 
 from hil.errors import RecordingError
-from hil.recording_layout import GROUPS, SIGNALS, SLOW_GROUPS
-from hil.rt import demote_current_thread
+from hil.record.layout import GROUPS, SIGNALS, SLOW_GROUPS
+from hil.realtime.rt import demote_current_thread
 
 __all__ = [
     "GROUPS",
@@ -117,7 +117,7 @@ __all__ = [
     "rerun_cli",
 ]
 
-log = logging.getLogger("hil.telemetry")
+log = logging.getLogger("hil.record.telemetry")
 
 #: Panel titles of the default blueprint (one time-series panel per group).
 _PANEL_TITLES: dict[str, str] = {

@@ -1,6 +1,6 @@
 """What a run records: the signal groups and names, and which groups are recorded at the 10 ms rate.
 
-Kept apart from :mod:`hil.telemetry` (the only Rerun importer) so that the daemons can name and check
+Kept apart from :mod:`hil.record.telemetry` (the only Rerun importer) so that the daemons can name and check
 their signals without importing the Rerun SDK into a real-time process.
 """
 

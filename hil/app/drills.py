@@ -21,7 +21,7 @@ from typing import Any
 import yaml
 
 from hil.config import load_scenario
-from hil.runner import RunOptions, run
+from hil.app.runner import RunOptions, run
 
 FAULT_T = 1.0
 FAULT_S = 0.05

@@ -24,10 +24,10 @@ from hil.canbus import netns
 from hil.canbus.bus import DEFAULT_MULTICAST_GROUP, vcan_available
 from hil.config import Scenario, gain_set
 from hil.errors import BusError, HilError
-from hil.metrics import compute_metrics
+from hil.analysis.metrics import compute_metrics
 from hil.control import has_observer
-from hil.signals import load as load_signals
-from hil.signals import merge, save
+from hil.record.signals import load as load_signals
+from hil.record.signals import merge, save
 
 STOP_GRACE_S = 10.0
 
@@ -207,7 +207,7 @@ def _renamed(cmd: list[str], out: Path, old: str, new: str) -> list[str]:
 
 
 def _merge_rrd(out: Path) -> Path:
-    from hil.telemetry import merge_recordings
+    from hil.record.telemetry import merge_recordings
 
     parts = [p for p in (out / "plant.rrd", out / "ctrl.rrd", out / "ctrl2.rrd") if p.exists()]
     target = out / "run.rrd"

@@ -3,7 +3,7 @@
 What is modelled (everything discrete, sample time T = 1 / cycle_hz = 1 ms):
 
 - **Timing.** The command computed from the feedback sampled at t_k is applied over [t_{k+1}, t_{k+2})
-  (:mod:`hil.plant.node`, :func:`hil.sim.simulate`): a zero-order hold plus one whole cycle of delay. The
+  (:mod:`hil.node.plant`, :func:`hil.app.sim.simulate`): a zero-order hold plus one whole cycle of delay. The
   plant model carries that delay as one extra state, so its direct feed-through is zero.
 - **Current loop** (``current=``):
   ``"exact"`` (default) — the inverter firmware's 10 kHz q-axis PI (pole-zero cancellation gains from

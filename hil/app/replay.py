@@ -4,7 +4,7 @@ Timed replay (:class:`Replayer`, ``hil replay LOG --bus SPEC``)
 --------------------------------------------------------------
 Like can-utils' ``canplayer``: frames go out in file order at absolute deadlines
 ``start + (t_i - t_0) / speed``, ``t_0`` being the first replayed frame's timestamp. The wait sleeps to
-``spin_margin_s`` before the deadline and spins the rest (:class:`hil.clock.MonotonicClock`). A frame
+``spin_margin_s`` before the deadline and spins the rest (:class:`hil.realtime.clock.MonotonicClock`). A frame
 whose timestamp is *earlier* than a preceding frame's (a log that stamps received frames with the sender's
 clock, as ``hil-plant`` does over udp_multicast) is due together with that predecessor: the schedule never
 runs backwards; such frames are counted in ``out_of_order``.
@@ -20,7 +20,7 @@ replaying bus (a peer's traffic on a ``virtual:`` bus, whose queue would otherwi
 
 Controller re-run (:func:`rerun_controller`, ``hil replay LOG --rerun-controller NAME``)
 ----------------------------------------------------------------------------------------
-Offline regression: the log's frames are fed, in file order, into a fresh :class:`hil.control.node.CtrlNode`
+Offline regression: the log's frames are fed, in file order, into a fresh :class:`hil.node.ctrl.CtrlNode`
 exactly as :mod:`hil.daemon.ctrl` handles them live: the controller's own frames (DBC sender ``CTRL``)
 are not seen by it; every other frame goes through an :class:`hil.canbus.codec.RxTracker`; an E2E-OK
 ``VCU_SpeedRequest`` sets the reference; ``INV_Feedback`` advances the cycle index ``k`` (on any frame with
@@ -67,10 +67,10 @@ import can
 
 from hil.canbus.codec import DEFAULT_DBC, Codec, Decoded, RxTracker
 from hil.canbus.e2e import COUNTER_MODULO, MAX_DELTA_COUNTER, E2EState
-from hil.canlog import read_log
-from hil.clock import Clock, MonotonicClock
+from hil.record.canlog import read_log
+from hil.realtime.clock import Clock, MonotonicClock
 from hil.errors import ConfigError, DbcError, LogError
-from hil.stats import LatencyStats
+from hil.realtime.stats import LatencyStats
 
 __all__ = ["CYCLE_S", "load_frames", "parse_ids", "sender_ids", "select_frames", "Replayer", "ReplayStats",
            "ReplayStopped", "stop_signals", "rerun_controller", "RerunResult", "Divergence"]
@@ -431,7 +431,7 @@ def rerun_controller(path: Path | str, controller: Any, *, codec: Codec | None =
 
     See the module docstring. Raises LogError for an unreadable log or one without feedback or commands.
     """
-    from hil.control.node import ControllerState, CtrlNode
+    from hil.node.ctrl import ControllerState, CtrlNode
 
     p = Path(path)
     codec = codec or Codec(DEFAULT_DBC)

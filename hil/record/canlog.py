@@ -56,7 +56,7 @@ from typing import IO
 import can
 
 from hil.errors import LogError
-from hil.rt import demote_current_thread
+from hil.realtime.rt import demote_current_thread
 
 __all__ = ["CanLogWriter", "read_log", "SUPPORTED_SUFFIXES"]
 

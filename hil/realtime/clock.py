@@ -24,7 +24,7 @@ import time
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
-from hil.stats import LatencyStats
+from hil.realtime.stats import LatencyStats
 
 
 @runtime_checkable
@@ -138,7 +138,7 @@ class DeadlineLoop:
     ``start`` is ``t0``; by default it is ``clock.now()`` at the first :meth:`wait`, which then returns at
     once with ``k = 0``. Statistics, in µs: ``lateness`` (wake lateness of every tick) and ``compute`` (time
     from wake to :meth:`mark_done`); ``misses`` counts skipped slots, ``ticks`` the ticks returned.
-    ``stats_capacity`` is the number of samples each :class:`~hil.stats.LatencyStats` keeps exactly.
+    ``stats_capacity`` is the number of samples each :class:`~hil.realtime.stats.LatencyStats` keeps exactly.
     """
 
     def __init__(

@@ -13,9 +13,9 @@ from typing import Any
 
 from hil.config import gain_set, load_plant_config, load_scenario, scenario_names
 from hil.control import CONTROLLERS, has_observer
-from hil.metrics import METRIC_KEYS, compute_metrics
-from hil.runner import RunOptions, choose_bus, run
-from hil.sim import simulate
+from hil.analysis.metrics import METRIC_KEYS, compute_metrics
+from hil.app.runner import RunOptions, choose_bus, run
+from hil.app.sim import simulate
 
 SHORT = {"rise_time_s": "rise s", "overshoot_pct": "overshoot %", "steady_state_error_rpm": "sse rpm",
          "speed_drop_rpm": "drop rpm", "recovery_time_s": "recovery s", "iq_ripple_a": "iq ripple A",
@@ -52,7 +52,7 @@ def run_all(out: Path, *, controllers: Sequence[str] = CONTROLLERS, bus: str = "
     report.write_text(_markdown(results, bus, lockstep, gains_name, time.monotonic() - t0))
     if offline_report:
         progress("offline comparison report (paper-style vs fair tuning)")
-        from hil.report import write_report
+        from hil.app.report import write_report
 
         write_report(out / "offline", progress=False)
     return report

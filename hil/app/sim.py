@@ -11,9 +11,9 @@ import numpy as np
 
 from hil.config import GainSet, PlantConfig, Scenario
 from hil.control import make_controller, nominal_model
-from hil.control.node import CtrlNode
-from hil.plant.node import PlantNode
-from hil.signals import merge
+from hil.node.ctrl import CtrlNode
+from hil.node.plant import PlantNode
+from hil.record.signals import merge
 
 Quantise = Callable[[dict[str, float]], dict[str, float]]
 

@@ -1,10 +1,10 @@
 """Rerun recording from a separate process, so that the SDK's work never holds a control loop's GIL.
 
-Measured on this VM (README, "Recording cost"): with :class:`hil.telemetry.Recorder` inside the plant
+Measured on this VM (README, "Recording cost"): with :class:`hil.record.telemetry.Recorder` inside the plant
 daemon the loop's compute p99 rose from ~180 µs to ~420-620 µs and the round-trip p99 from ~450 µs to
 1.1-1.7 ms, because the SDK's background conversion holds the GIL. Here the loop only copies one row into a
 shared-memory ring (~1 µs); a child process (plain SCHED_OTHER, not pinned to the real-time CPU) drains the
-ring every 0.1 s into a :class:`~hil.telemetry.Recorder`.
+ring every 0.1 s into a :class:`~hil.record.telemetry.Recorder`.
 
 Same API as the in-process recorder: ``log(t_s, values)``, ``event(t_s, text)``, ``close()``. ``close()`` (on a
 clean stop or a SIGTERM) lets the child drain every row and write the file footer. If the parent dies, the
@@ -35,7 +35,7 @@ class RecorderProcess:
     def __init__(self, *, signals: Sequence[str], recording_id: str, rrd_path: Path | None = None,
                  connect: str | None = None, blueprint: bool = True, capacity: int = 1 << 16,
                  decimation: dict[str, int] | None = None) -> None:
-        from hil.recording_layout import SIGNALS
+        from hil.record.layout import SIGNALS
 
         unknown = [s for s in signals if s not in SIGNALS]
         if unknown:
@@ -102,7 +102,7 @@ def _child_main(shm_name: str, signals: tuple[str, ...], capacity: int, recordin
                 parent_pid: int, decimation: dict[str, int] | None = None) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when we stop
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    from hil.telemetry import Recorder
+    from hil.record.telemetry import Recorder
 
     shm = shared_memory.SharedMemory(name=shm_name)
     width = len(signals) + 1

@@ -15,7 +15,7 @@ silence            sends nothing at all (a hung node)
 =================  ===========================================================================================
 
 Sensor faults (``speed-offset``, ``speed-noise``, ``speed-stuck``) act inside the plant model
-(:class:`hil.plant.node.PlantNode`), and parameter jumps (J, Rs, flux, Vdc sag) are the scenario's ``params``.
+(:class:`hil.node.plant.PlantNode`), and parameter jumps (J, Rs, flux, Vdc sag) are the scenario's ``params``.
 Killing and restarting a daemon is ``hil run --kill-ctrl-at``; flooding and fuzzing a live bus is ``hil fault``.
 """
 

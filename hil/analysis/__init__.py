@@ -1,0 +1,1 @@
+"""Analysis: metrics of a run, linearised loops."""

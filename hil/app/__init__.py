@@ -1,0 +1,1 @@
+"""The applications: sim, run, run-all, drills, replay, report; each drives the nodes."""
