@@ -26,6 +26,24 @@ def _fmt(x: float | None) -> str:
     return "—" if x is None else f"{x:.4g}"
 
 
+MAX_ATTEMPTS = 3  # an invalid real-time run (host stall, misses, …) is run again at most this often in all
+
+
+def _run_until_valid(opts: RunOptions, progress: Callable[[str], None]) -> dict[str, Any]:
+    """Run; while the verdict is not valid, run again (bounded). The last attempt is the result, with the
+    reasons of every invalid attempt kept under ``attempts``."""
+    attempts: list[dict[str, Any]] = []
+    for attempt in range(1, MAX_ATTEMPTS + 1):
+        res = run(opts)
+        attempts.append({"attempt": attempt, **res["verdict"]})
+        if res["verdict"]["valid"]:
+            break
+        progress(f"  attempt {attempt}: not valid ({'; '.join(res['verdict']['reasons'])})"
+                 + ("; running it again" if attempt < MAX_ATTEMPTS else "; giving up, marked invalid"))
+    res["attempts"] = attempts
+    return res
+
+
 def run_all(out: Path, *, controllers: Sequence[str] = CONTROLLERS, bus: str = "auto", lockstep: bool = False,
             rt: bool = True, offline_report: bool = True,
             progress: Callable[[str], None] = lambda _s: None) -> Path:
@@ -42,10 +60,10 @@ def run_all(out: Path, *, controllers: Sequence[str] = CONTROLLERS, bus: str = "
         for j, ctrl in enumerate(controllers):
             n = i * len(controllers) + j + 1
             progress(f"[{n}/{total}] {name} / {ctrl} over {bus} ({time.monotonic() - t0:.0f} s elapsed)")
-            res = run(RunOptions(scenario=scenario, controller=ctrl, bus=bus, lockstep=lockstep, rt=rt,
-                                 out=out / name / ctrl))
-            sim = simulate(scenario, ctrl, gains, plant_cfg)
-            res["sim_metrics"] = compute_metrics(sim, scenario, has_observer=has_observer(ctrl))
+            res = _run_until_valid(RunOptions(scenario=scenario, controller=ctrl, bus=bus, lockstep=lockstep,
+                                              rt=rt, out=out / name / ctrl), progress)
+            res["sim_metrics"] = res.get("twin_metrics") or compute_metrics(
+                simulate(scenario, ctrl, gains, plant_cfg), scenario, has_observer=has_observer(ctrl))
             results.append(res)
     (out / "results.json").write_text(json.dumps(results, indent=2))
     report = out / "report.md"
@@ -58,6 +76,16 @@ def run_all(out: Path, *, controllers: Sequence[str] = CONTROLLERS, bus: str = "
     return report
 
 
+def _invalid_section(results: list[dict[str, Any]]) -> list[str]:
+    bad = [r for r in results if not r["verdict"]["valid"]]
+    if not bad:
+        return ["Every run's verdict: valid.", ""]
+    lines = ["## Invalid runs (⚠): do not take these figures at face value", ""]
+    for r in bad:
+        lines.append(f"- {r['scenario']} / {r['controller']}: " + "; ".join(r["verdict"]["reasons"]))
+    return lines + [""]
+
+
 def _markdown(results: list[dict[str, Any]], bus: str, lockstep: bool, gains: str, wall: float) -> str:
     mode = "lock-step" if lockstep else "real time"
     lines = [
@@ -65,6 +93,8 @@ def _markdown(results: list[dict[str, Any]], bus: str, lockstep: bool, gains: st
         "",
         f"Bus `{bus}`, {mode}, gain set `{gains}`; hil-plant and hil-ctrl as separate processes; "
         f"{len(results)} runs in {wall:.0f} s. Each cell: **HIL over the bus** / in-process `hil sim`.",
+        f"Runs whose verdict is not valid were run again (at most {MAX_ATTEMPTS} attempts in all); a run "
+        "still invalid after that is marked ⚠ and its reasons are listed under \"Invalid runs\".",
         "The offline comparison (paper's Table 2, paper-style vs fair tuning, figures) is in "
         "[offline/report.md](offline/report.md).",
         "",
@@ -78,8 +108,10 @@ def _markdown(results: list[dict[str, Any]], bus: str, lockstep: bool, gains: st
                   "|---|" + "---|" * len(used)]
         for r in rows:
             cells = [f"**{_fmt(r['metrics'][k])}** / {_fmt(r['sim_metrics'][k])}" for k in used]
-            lines.append(f"| {r['controller']} | " + " | ".join(cells) + " |")
+            mark = "" if r["verdict"]["valid"] else " ⚠"
+            lines.append(f"| {r['controller']}{mark} | " + " | ".join(cells) + " |")
         lines.append("")
+    lines += _invalid_section(results)
     lines += ["## Timing (plant loop and round trip, µs)", "",
               "| scenario | controller | lateness p50/p99/max | round trip p50/p99/max | misses | "
               "frames lost | bus load % |", "|---|---|---|---|---|---|---|"]
@@ -89,6 +121,9 @@ def _markdown(results: list[dict[str, Any]], bus: str, lockstep: bool, gains: st
         lines.append(f"| {r['scenario']} | {r['controller']} | {la['p50']}/{la['p99']}/{la['max']} | "
                      f"{rt['p50']}/{rt['p99']}/{rt['max']} | {t['deadline_misses']} | {t['frames_lost']} | "
                      f"{t['bus_load_pct']} |")
+    retried = [f"{r['scenario']}/{r['controller']} {len(r['attempts'])}" for r in results
+               if len(r.get("attempts", [])) > 1]
+    lines += ["", "Runs that needed more than one attempt: " + (", ".join(retried) or "none") + "."]
     lines += ["", "Recordings: `<scenario>/<controller>/run.rrd` (open with `hil view DIR`), CAN logs "
               "`<scenario>/<controller>/bus.log` (candump format; `cantools decode dbc/hil_ev.dbc`).", ""]
     return "\n".join(lines)

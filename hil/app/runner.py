@@ -22,7 +22,8 @@ import numpy as np
 
 from hil.canbus import netns
 from hil.canbus.bus import DEFAULT_MULTICAST_GROUP, vcan_available
-from hil.config import Scenario, gain_set
+from hil.analysis.verdict import verdict
+from hil.config import BUS_FAULTS, Scenario, gain_set
 from hil.errors import BusError, HilError
 from hil.analysis.metrics import compute_metrics
 from hil.control import has_observer
@@ -68,6 +69,7 @@ class RunOptions:
     restart_after_s: float | None = None  # ...and start a new one this much later (None: never)
     quiet: bool = False
     scenario_arg: str | None = None  # what the user named (a path stays a path)
+    twin: bool = True  # compare with `hil sim` of the same scenario (its lock-step twin) for the verdict
 
 
 def _daemon_cmd(module: str) -> list[str]:
@@ -184,10 +186,15 @@ def run(opts: RunOptions, progress: Any = None) -> dict[str, Any]:
         cstats.setdefault("events", [])
         cstats["events"] += [{"t": e["t"], "text": f"restarted controller (its own cycle count): {e['text']}"}
                              for e in json.loads(c2.read_text()).get("events", [])]
+    metrics = compute_metrics(signals, opts.scenario, has_observer=has_observer(opts.controller))
+    twin = _twin_metrics(opts)
     result: dict[str, Any] = {
         "scenario": opts.scenario.name, "controller": opts.controller, "gains": gains_name,
         "bus": bus, "mode": "lockstep" if opts.lockstep else "realtime",
-        "metrics": compute_metrics(signals, opts.scenario, has_observer=has_observer(opts.controller)),
+        "verdict": verdict(opts.scenario, pstats, cstats, realtime=not opts.lockstep, metrics=metrics,
+                           twin=twin, drill_from_s=opts.kill_ctrl_at_s).to_dict(),
+        "metrics": metrics,
+        "twin_metrics": twin,
         "timing": timing_summary(pstats, cstats),
         "rt": {"plant": pstats.get("rt"), "ctrl": cstats.get("rt")},
         "events": pstats.get("events", []) + cstats.get("events", []),
@@ -198,6 +205,19 @@ def run(opts: RunOptions, progress: Any = None) -> dict[str, Any]:
         result["outputs"]["rrd"] = str(_merge_rrd(out))
     (out / "result.json").write_text(json.dumps(result, indent=2))
     return result
+
+
+def _twin_metrics(opts: RunOptions) -> dict[str, Any] | None:
+    """The metrics of ``hil sim`` of the same run, where the simulation can be its twin: no bus faults
+    (their timing over a real bus is not lock-step's) and no drill."""
+    if not opts.twin or opts.kill_ctrl_at_s is not None or any(f.kind in BUS_FAULTS
+                                                                for f in opts.scenario.faults):
+        return None
+    from hil.app.sim import simulate
+    from hil.config import load_plant_config
+
+    sim = simulate(opts.scenario, opts.controller, gain_set(opts.gains)[1], load_plant_config(opts.config))
+    return compute_metrics(sim, opts.scenario, has_observer=has_observer(opts.controller))
 
 
 def _renamed(cmd: list[str], out: Path, old: str, new: str) -> list[str]:

@@ -13,6 +13,7 @@ from hil.errors import HilError
 EXIT_OK = 0
 EXIT_FAIL = 1  # the run worked but its verdict is negative (e.g. replay divergence)
 EXIT_USAGE = 2  # bad input: config, CLI, frames, logs
+EXIT_INVALID = 3  # `hil run`: the run finished and wrote every output, but its verdict says: not valid
 EXIT_INTERRUPTED = 130
 
 

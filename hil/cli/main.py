@@ -7,7 +7,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from hil.cli.common import (EXIT_OK, add_controller_args, add_plant_args, format_metrics, print_json,
+from hil.cli.common import (EXIT_INVALID, EXIT_OK, add_controller_args, add_plant_args, format_metrics, print_json,
                             run_main)
 
 
@@ -57,7 +57,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                       gains=args.gains, bus=args.bus, lockstep=args.lockstep, out=Path(args.out),
                       config=Path(args.config) if args.config else None, rt=args.rt,
                       rrd=not args.no_rrd, rerun_connect=args.rerun_connect,
-                      kill_ctrl_at_s=args.kill_ctrl_at, restart_after_s=args.restart_after)
+                      kill_ctrl_at_s=args.kill_ctrl_at, restart_after_s=args.restart_after, twin=args.twin)
     say = (lambda s: print(f"hil run: {s}", file=_sys.stderr, flush=True)) if not args.json else None
     result = run(opts, progress=say)
     if args.json:
@@ -74,7 +74,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
               f"bus load {t['bus_load_pct']} %")
         for key, path in result["outputs"].items():
             print(f"  {key}: {path}")
-    return EXIT_OK
+        v = result["verdict"]
+        print("  verdict: valid" if v["valid"] else "  verdict: NOT VALID\n" + "\n".join(
+            f"    - {r}" for r in v["reasons"]))
+    return EXIT_OK if result["verdict"]["valid"] else EXIT_INVALID
 
 
 def _cmd_run_all(args: argparse.Namespace) -> int:
@@ -117,6 +120,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_sim)
 
     p = sub.add_parser("run", help="run a scenario with hil-plant and hil-ctrl as two processes over a bus",
+                       epilog="Exit status: 0 a valid run; 3 the run finished and wrote every output but its "
+                              "verdict is not valid (reasons in the output and result.json); 2 bad input or "
+                              "a failed run.",
                        description="Start hil-plant and hil-ctrl as two processes on one CAN bus, run the "
                                    "scenario, stop both cleanly, and print its metrics and timing.")
     p.add_argument("scenario", help="scenario name or YAML path")
@@ -133,6 +139,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-rrd", action="store_true", help="do not record to Rerun")
     p.add_argument("--rerun-connect", metavar="ADDR", default=None, help="stream live to a Rerun viewer")
     p.add_argument("--json", action="store_true", help="print one JSON object: metrics and timing")
+    p.add_argument("--no-twin", dest="twin", action="store_false", default=True,
+                   help="do not run hil sim of the same scenario to check the result against (verdict)")
     p.add_argument("--kill-ctrl-at", type=float, default=None, metavar="S",
                    help="drill: SIGKILL hil-ctrl S seconds after the scenario started")
     p.add_argument("--restart-after", type=float, default=None, metavar="S",
