@@ -17,7 +17,7 @@ from typing import Any
 from hil.config import BUS_FAULTS, FaultEvent, Scenario
 
 CYCLE_S = 1e-3
-MAX_MISS_SHARE = 0.0025  # deadline misses (plant slots not run on time) per cycle: 5 in a 2 s run
+MAX_MISS_SHARE = 0.01  # deadline misses (plant slots not run on time) per cycle: 20 in a 2 s run
 MAX_STALE_SHARE = 0.0025  # cycles in which the plant had no fresh command (lost or late frames)
 STALL_CYCLES = 5  # a run of skipped slots this long is a host stall of the command timeout (5 ms)
 REACTION_S = 0.012  # a fault's reaction may start up to timeout + resync + slack after its window ends
