@@ -17,6 +17,7 @@ import ipaddress
 import os
 import socket
 import time
+from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
@@ -158,18 +159,26 @@ def _check_socketcan(spec: str, channel: str) -> None:
 
 
 class FilteredBus(can.BusABC):
-    """Wraps a bus and drops received frames whose (11-bit) ID is in ``own_ids``.
+    """Wraps a bus and drops the echoes of this node's own transmissions (11-bit IDs in ``own_ids``).
 
     udp_multicast delivers every frame back to its sender; a node passes its TX IDs here so that it only
-    sees the peers' frames, the same as on socketcan. Everything else is delegated to the wrapped bus
-    (``inner``), including periodic sending (so socketcan keeps its kernel BCM tasks) and filters.
-    ``own_dropped`` counts the dropped echoes.
+    sees the peers' frames, the same as on socketcan. A received frame with an own ID that is *not* the
+    echo of one of this node's recent transmissions (``echoes``: the transport echoes; without it, as on
+    socketcan, no own-ID frame is an echo) comes from another transmitter: it is counted in
+    ``own_id_foreign`` and delivered, so the node can raise an intrusion. Everything else is delegated to
+    the wrapped bus (``inner``), including periodic sending (so socketcan keeps its kernel BCM tasks) and
+    filters. ``own_dropped`` counts the dropped echoes.
     """
 
-    def __init__(self, inner: can.BusABC, own_ids: Iterable[int]) -> None:
+    ECHO_WINDOW = 64  # transmissions remembered for matching their echoes
+
+    def __init__(self, inner: can.BusABC, own_ids: Iterable[int], *, echoes: bool = True) -> None:
         self.inner = inner
         self.own_ids = frozenset(own_ids)
+        self.echoes = echoes
         self.own_dropped = 0
+        self.own_id_foreign = 0
+        self._sent: deque[tuple[int, bytes]] = deque(maxlen=self.ECHO_WINDOW)
         self._ready = False
         super().__init__(channel=getattr(inner, "channel", None))
         self._ready = True
@@ -184,6 +193,9 @@ class FilteredBus(can.BusABC):
             msg = inner_recv(timeout)
             if msg is None or msg.arbitration_id not in own or msg.is_extended_id:
                 return msg
+            if not self._is_echo(msg):
+                self.own_id_foreign += 1
+                return msg
             self.own_dropped += 1
             if deadline is not None:
                 timeout = max(0.0, deadline - time.monotonic())
@@ -191,8 +203,17 @@ class FilteredBus(can.BusABC):
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         return self.recv(timeout), True
 
+    def _is_echo(self, msg: can.Message) -> bool:
+        key = (msg.arbitration_id, bytes(msg.data))
+        if not self.echoes or key not in self._sent:
+            return False
+        self._sent.remove(key)
+        return True
+
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self.inner.send(msg, timeout)
+        if self.echoes and msg.arbitration_id in self.own_ids:
+            self._sent.append((msg.arbitration_id, bytes(msg.data)))
 
     def _send_periodic_internal(self, msgs: Any, period: float, duration: float | None = None,
                                 autostart: bool = True, modifier_callback: Any = None) -> Any:
@@ -263,5 +284,5 @@ def open_bus(spec: str | BusSpec, *, receive_own: bool = False, own_tx_ids: Iter
     own = frozenset(own_tx_ids)
     if receive_own or not own:
         return bus
-    return FilteredBus(bus, own)
+    return FilteredBus(bus, own, echoes=bs.interface == "udp_multicast")
 

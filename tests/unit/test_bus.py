@@ -289,6 +289,29 @@ def test_is_private_netns_in_a_fresh_namespace():
     assert r.stdout.strip() == "True"
 
 
+def test_a_frame_with_an_own_id_that_is_no_echo_is_delivered_and_counted_as_foreign():
+    ch = chan()
+    echoing = can.Bus(interface="virtual", channel=ch, receive_own_messages=True)
+    node = FilteredBus(echoing, {0x050})
+    rogue = can.Bus(interface="virtual", channel=ch)
+    quiet = FilteredBus(can.Bus(interface="virtual", channel=ch), {0x050}, echoes=False)  # socketcan-like
+    try:
+        node.send(can.Message(arbitration_id=0x050, data=b"genuine", is_extended_id=False))
+        rogue.send(can.Message(arbitration_id=0x050, data=b"rogue", is_extended_id=False))
+        got = node.recv(1.0)
+        assert (got.arbitration_id, bytes(got.data)) == (0x050, b"rogue")  # the echo before it dropped
+        assert (node.own_dropped, node.own_id_foreign) == (1, 1)
+        # a copy of the node's own frame replayed later is no echo once the real echo came back
+        rogue.send(can.Message(arbitration_id=0x050, data=b"genuine", is_extended_id=False))
+        assert bytes(node.recv(1.0).data) == b"genuine" and node.own_id_foreign == 2
+        # without echoes (socketcan's default) every own-ID frame from the bus is foreign
+        assert bytes(quiet.recv(1.0).data) == b"genuine" and quiet.own_id_foreign == 1  # node's send
+        assert bytes(quiet.recv(1.0).data) == b"rogue"
+    finally:
+        for b in (node, rogue, quiet):
+            b.shutdown()
+
+
 @pytest.mark.skipif(not NETNS_OK, reason="cannot create a network namespace here")
 def test_enter_private_netns_and_multicast_echo_filter_in_a_child():
     code = r"""

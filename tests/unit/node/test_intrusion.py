@@ -1,0 +1,77 @@
+"""hil.node.intrusion: a second transmitter on one ID, from E2E verdicts (the real E2EChecker) and payloads."""
+
+from __future__ import annotations
+
+from hil.canbus.e2e import COUNTER_MODULO, MAX_DELTA_COUNTER, E2EChecker
+from hil.node.intrusion import HOLD_S, IntrusionMonitor
+
+CYCLE = 1e-3
+
+
+def feed(frames):
+    """(t, counter, data) frames through a real E2EChecker and the monitor; returns (monitor, findings)."""
+    checker, mon, found = E2EChecker(0.005, MAX_DELTA_COUNTER), IntrusionMonitor(), []
+    for t, counter, data in frames:
+        state = checker.check(counter, True, True, t)
+        text = mon.on_checked("MCU_CurrentCmd", state, counter, data, t)
+        if text:
+            found.append((t, text))
+    return mon, found
+
+
+def genuine(n, start=0.0):
+    return [(start + k * CYCLE, k % COUNTER_MODULO, bytes([k % 256, 1])) for k in range(n)]
+
+
+def test_one_sender_in_sequence_is_never_an_intrusion():
+    mon, found = feed(genuine(200))
+    assert found == [] and mon.frames == {}
+
+
+def test_a_spoofer_with_counter_plus_one_after_each_genuine_frame_is_found_within_three_cycles():
+    frames = []
+    for t, c, d in genuine(100):
+        frames.append((t, c, d))
+        if t >= 0.050:  # from cycle 50 on, a rogue frame 50 µs after each genuine one, counter c+1, -40 A
+            frames.append((t + 50e-6, (c + 1) % COUNTER_MODULO, b"\xd8\xff"))
+    mon, found = feed(frames)
+    assert len(found) == 1, found
+    t_found, text = found[0]
+    assert 0.050 < t_found <= 0.050 + 3 * CYCLE
+    assert "MCU_CurrentCmd" in text and "second transmitter" in text
+    assert mon.active(0.0995) and not mon.active(0.0995 + HOLD_S + CYCLE)
+    assert mon.frames["MCU_CurrentCmd"] > 50  # every contested frame after the finding is counted
+
+
+def test_a_spoofer_running_two_counts_ahead_is_found_too():
+    frames = []
+    for t, c, d in genuine(60):
+        frames.append((t, c, d))
+        if t >= 0.020:
+            frames.append((t + 50e-6, (c + 2) % COUNTER_MODULO, b"\x00\x09"))
+    _, found = feed(frames)
+    assert found and 0.020 < found[0][0] <= 0.020 + 3 * CYCLE
+
+
+def test_single_sender_faults_are_not_intrusions():
+    # frozen counter for 50 ms (payload changing), then the counter goes on from where the sender is
+    frozen = [(t, 19 % COUNTER_MODULO if 0.020 <= t < 0.070 else c, d) for t, c, d in genuine(120)]
+    # a 10 ms delay window: frames 20..69 arrive 10 ms late, interleaved with the on-time ones after it
+    delayed = sorted((t + (0.010 if 0.020 <= t < 0.070 else 0.0), c, d) for t, c, d in genuine(120))
+    # skip-counter: +5 per frame for 50 ms; drops of up to three frames
+    skipped = [(t, (c + 4 * max(0, k - 20)) % COUNTER_MODULO if 20 <= k < 70 else c, d)
+               for k, (t, c, d) in enumerate(genuine(120))]
+    dropped = [f for k, f in enumerate(genuine(120)) if k % 5 not in (1, 2)]
+    for frames in (frozen, delayed, skipped, dropped):
+        _, found = feed(frames)
+        assert found == [], found
+
+
+def test_an_own_id_from_the_bus_is_an_intrusion_at_once_and_one_event_per_hold_window():
+    mon = IntrusionMonitor()
+    assert "own ID" in mon.on_own_id("VCU_SpeedRequest", 1.0)
+    assert mon.on_own_id("VCU_SpeedRequest", 1.0 + HOLD_S / 2) is None  # same episode: counted, no new event
+    assert mon.frames == {"VCU_SpeedRequest": 2}
+    assert mon.on_own_id("VCU_SpeedRequest", 1.0 + 3 * HOLD_S) is not None
+    assert [t for t, _ in mon.findings] == [1.0, 1.0 + 3 * HOLD_S]
+    assert mon.stats()["intrusion_frames"] == {"VCU_SpeedRequest": 3}
