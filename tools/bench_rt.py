@@ -39,7 +39,7 @@ Figures per run (µs; cells are p50/p99/p99.9/max):
   also counts its start-up and wind-down, when the plant, at the same FIFO priority on the same CPU, sets
   itself up or writes its outputs; that total is in the JSON as ``ctrl_status_misses_total``;
 - ``stale %``: cycles without a fresh command when the plant advanced = ``stale_command_cycles / cycles``;
-- ``bus %``: ``bus_load_pct`` (worst-case stuffed bits of both nodes over the simulated time, 500 kbit/s);
+- ``bus %``: ``bus_load_pct`` (worst-case frame times of both nodes at the DBC's bit rates over the simulated time);
 - ``cmp``: plant / ctrl per-cycle compute p50/p99 (diagnostic), ``steal %``: host steal time on the loop's
   CPU during the run (``/proc/stat``), the VM pauses that set the tail;
 - ``other CPU %``: CPU used during the run by anything that is not this run (all CPUs' busy time minus the
@@ -362,7 +362,7 @@ def run_variant(name: str, args: argparse.Namespace, scen_path: Path, out: Path)
     extra = tuple(spec.get("extra", ()))
     opts = RunOptions(
         scenario=load_scenario(scen_path), scenario_arg=str(scen_path), controller=args.controller,
-        bus=args.bus, out=out, rt=spec.get("rt", True), rrd=args.rrd, quiet=True,
+        bus=args.bus, out=out, rt=spec.get("rt", True), rrd=args.rrd, quiet=True, fd=args.fd,
         extra_plant_args=extra + tuple(spec.get("plant_extra", ())),
         extra_ctrl_args=extra + tuple(spec.get("ctrl_extra", ())),
     )
@@ -489,6 +489,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rrd", action=argparse.BooleanOptionalAction, default=True,
                     help="record to Rerun as `hil run` does (default: on)")
     ap.add_argument("--controller", default="smc-smdo")
+    ap.add_argument("--fd", action=argparse.BooleanOptionalAction, default=None,
+                    help="the CAN FD profile (dbc/hil_ev_fd.dbc; default: classical, or $HIL_CAN_FD=1)")
     ap.add_argument("--bus", default="auto",
                     help="bus spec (default auto: vcan0, else udp_multicast in a private netns)")
     ap.add_argument("--load-period", type=float, default=3.0, metavar="S", help="seconds between load steps")

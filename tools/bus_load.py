@@ -1,61 +1,74 @@
 #!/usr/bin/env python3
-"""Worst-case CAN bus load of a DBC's cyclic messages (classical CAN, bit stuffing included).
+"""Worst-case CAN bus load of a DBC's cyclic messages, classical CAN or CAN FD, bit stuffing included.
 
-Per frame with n data bytes (Davis/Tindell worst case):
-    11-bit ID: bits = 47 + 8n + floor((34 + 8n - 1) / 4)
-    29-bit ID: bits = 67 + 8n + floor((54 + 8n - 1) / 4)
-load = sum(bits_i / period_i) / bitrate. Prints one row per message and the total; exits 1 above --limit.
+Frame lengths and the two bit-rate phases of CAN FD: :mod:`hil.canbus.busload`. The bit rates are the DBC's
+(``Baudrate``; with ``BusType "CAN FD"`` also ``BaudrateCANFD``) unless overridden here (what-if figures).
+load = sum(frame time_i / period_i). Prints one row per message and the total; exits 1 above --limit
+(default 70 % for classical CAN, 30 % for CAN FD), 2 for a DBC that cannot be used.
 
-    .venv/bin/python tools/bus_load.py [--dbc dbc/hil_ev.dbc] [--bitrate 500000] [--limit 70]
+    .venv/bin/python tools/bus_load.py [--dbc FILE | --fd] [--bitrate BPS] [--data-bitrate BPS] [--limit PCT]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
-import cantools
+if __package__ in (None, ""):  # run as a script: make the repository importable
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-DEFAULT_DBC = Path(__file__).resolve().parents[1] / "dbc" / "hil_ev.dbc"
-
-
-def frame_bits(n_bytes: int, extended: bool = False, stuffing: bool = True) -> int:
-    """Bits on the wire of one classical data frame with ``n_bytes`` bytes (worst-case stuffing if asked)."""
-    if extended:
-        return 67 + 8 * n_bytes + ((54 + 8 * n_bytes - 1) // 4 if stuffing else 0)
-    return 47 + 8 * n_bytes + ((34 + 8 * n_bytes - 1) // 4 if stuffing else 0)
+from hil.canbus.busload import classical_frame_bits, fd_frame_bits  # noqa: E402
+from hil.canbus.codec import Codec, dbc_path  # noqa: E402
+from hil.errors import HilError  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[1])
-    ap.add_argument("--dbc", type=Path, default=DEFAULT_DBC)
-    ap.add_argument("--bitrate", type=int, default=None, help="bit/s (default: the DBC's Baudrate, else 500000)")
-    ap.add_argument("--limit", type=float, default=70.0, help="maximum worst-case load in %% (default 70)")
+    ap.add_argument("--dbc", type=Path, default=None, help="DBC file (default: dbc/hil_ev.dbc)")
+    ap.add_argument("--fd", action=argparse.BooleanOptionalAction, default=None,
+                    help="the CAN FD profile, dbc/hil_ev_fd.dbc")
+    ap.add_argument("--bitrate", type=int, default=None, help="nominal bit/s (default: the DBC's Baudrate)")
+    ap.add_argument("--data-bitrate", type=int, default=None,
+                    help="CAN FD data-phase bit/s (default: the DBC's BaudrateCANFD)")
+    ap.add_argument("--limit", type=float, default=None,
+                    help="maximum worst-case load in %% (default: 70, CAN FD 30)")
     args = ap.parse_args(argv)
     try:
-        db = cantools.database.load_file(str(args.dbc), strict=True)
-    except Exception as exc:  # noqa: BLE001 - one line, no traceback
-        print(f"error: {args.dbc}: {' '.join(str(exc).split())}", file=sys.stderr)
+        codec = Codec(dbc_path(args.dbc, args.fd))
+        profile = codec.profile
+        if args.data_bitrate is not None and not profile.is_fd:
+            raise HilError(f"{codec.display}: --data-bitrate needs a CAN FD DBC (BusType \"CAN FD\")")
+        profile = dataclasses.replace(profile, nominal_bps=args.bitrate or profile.nominal_bps,
+                                      data_bps=args.data_bitrate or profile.data_bps)
+    except (HilError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
         return 2
-    bitrate = args.bitrate or next((b.baudrate for b in db.buses if b.baudrate), None) or 500_000
-    print(f"{'message':18} {'id':>6} {'dlc':>3} {'cycle':>7} {'bits':>5} {'worst':>5} {'load %':>7}")
-    total = nominal = 0.0
-    for m in sorted(db.messages, key=lambda m: m.frame_id):
+    limit = args.limit if args.limit is not None else (30.0 if profile.is_fd else 70.0)
+    print(f"{codec.display}: {profile.name}")
+    print(f"{'message':18} {'id':>6} {'bytes':>5} {'cycle':>7} {'bits':>9} {'us':>7} {'load %':>7}")
+    total = 0.0
+    for name in codec.message_names:
+        m = codec.db.get_message_by_name(name)
         if not m.cycle_time:
-            print(f"{m.name:18} {m.frame_id:#6x} {m.length:3d} {'-':>7}  (not cyclic, not counted)")
+            print(f"{m.name:18} {m.frame_id:#6x} {m.length:5d} {'-':>7}  (not cyclic, not counted)")
             continue
-        period = m.cycle_time / 1000.0
-        bits = frame_bits(m.length, m.is_extended_frame, stuffing=False)
-        worst = frame_bits(m.length, m.is_extended_frame)
-        load = 100.0 * worst / period / bitrate
+        brs = codec.encoder(name).info.brs
+        if m.is_fd:
+            nominal, data = fd_frame_bits(m.length, m.is_extended_frame, brs)
+            bits = f"{nominal}+{data}"
+        else:
+            bits = str(classical_frame_bits(m.length, m.is_extended_frame))
+        t = profile.frame_time_s(m.length, is_fd=m.is_fd, brs=brs, extended=m.is_extended_frame)
+        load = 100.0 * t / (m.cycle_time / 1000.0)
         total += load
-        nominal += 100.0 * bits / period / bitrate
-        print(f"{m.name:18} {m.frame_id:#6x} {m.length:3d} {m.cycle_time:5d}ms {bits:5d} {worst:5d} {load:7.2f}")
-    verdict = "OK" if total < args.limit else "OVER LIMIT"
-    print(f"total worst-case load {total:.2f} % (no stuffing {nominal:.2f} %) at {bitrate} bit/s, "
-          f"limit {args.limit:g} %: {verdict}")
-    return 0 if total < args.limit else 1
+        print(f"{m.name:18} {m.frame_id:#6x} {m.length:5d} {m.cycle_time:5d}ms {bits:>9} {t * 1e6:7.1f} "
+              f"{load:7.2f}")
+    verdict = "OK" if total < limit else "OVER LIMIT"
+    print(f"total worst-case load {total:.2f} % ({profile.name}, worst-case stuffing), limit {limit:g} %: "
+          f"{verdict}")
+    return 0 if total < limit else 1
 
 
 if __name__ == "__main__":

@@ -23,6 +23,7 @@ import numpy as np
 from hil.canbus import netns
 from hil.canbus.bus import DEFAULT_MULTICAST_GROUP, vcan_available
 from hil.analysis.verdict import verdict
+from hil.canbus.codec import Codec, dbc_path
 from hil.config import BUS_FAULTS, Scenario, gain_set
 from hil.errors import BusError, HilError
 from hil.analysis.metrics import compute_metrics
@@ -70,6 +71,8 @@ class RunOptions:
     quiet: bool = False
     scenario_arg: str | None = None  # what the user named (a path stays a path)
     twin: bool = True  # compare with `hil sim` of the same scenario (its lock-step twin) for the verdict
+    dbc: Path | str | None = None  # the DBC (None: by ``fd``)
+    fd: bool | None = None  # the CAN FD profile (None: $HIL_CAN_FD, else classical CAN)
 
 
 def _daemon_cmd(module: str) -> list[str]:
@@ -110,7 +113,9 @@ def run(opts: RunOptions, progress: Any = None) -> dict[str, Any]:
     out = opts.out
     out.mkdir(parents=True, exist_ok=True)
     rec_id = str(uuid.uuid4())
-    common = ["--bus", bus, "--quiet"]
+    dbc = dbc_path(opts.dbc, opts.fd)
+    can_info = can_profile(dbc)  # a bad DBC stops the run here, before any process starts
+    common = ["--bus", bus, "--quiet", "--dbc", str(dbc)]
     if opts.lockstep:
         common.append("--lockstep")
     if not opts.rt:
@@ -195,6 +200,7 @@ def run(opts: RunOptions, progress: Any = None) -> dict[str, Any]:
                            twin=twin, drill_from_s=opts.kill_ctrl_at_s).to_dict(),
         "metrics": metrics,
         "twin_metrics": twin,
+        "can": can_info,
         "timing": timing_summary(pstats, cstats),
         "rt": {"plant": pstats.get("rt"), "ctrl": cstats.get("rt")},
         "events": pstats.get("events", []) + cstats.get("events", []),
@@ -213,10 +219,11 @@ def _twin_metrics(opts: RunOptions) -> dict[str, Any] | None:
     if not opts.twin or opts.kill_ctrl_at_s is not None or any(f.kind in BUS_FAULTS
                                                                 for f in opts.scenario.faults):
         return None
-    from hil.app.sim import simulate
+    from hil.app.sim import Quantisers, simulate
     from hil.config import load_plant_config
 
-    sim = simulate(opts.scenario, opts.controller, gain_set(opts.gains)[1], load_plant_config(opts.config))
+    sim = simulate(opts.scenario, opts.controller, gain_set(opts.gains)[1], load_plant_config(opts.config),
+                   Quantisers.from_dbc(dbc_path(opts.dbc, opts.fd)))
     return compute_metrics(sim, opts.scenario, has_observer=has_observer(opts.controller))
 
 
@@ -237,17 +244,33 @@ def _merge_rrd(out: Path) -> Path:
     return target
 
 
+def can_profile(dbc: Path) -> dict[str, Any]:
+    """The bus profile of a run, from its DBC: frame format, bit rates, worst-case load of the DBC's cyclic
+    messages."""
+    codec = Codec(dbc)
+    p = codec.profile
+    return {"dbc": codec.display, "profile": p.name, "fd": p.is_fd, "nominal_bps": p.nominal_bps,
+            "data_bps": p.data_bps, "worst_case_load_pct": round(100.0 * codec.worst_case_load(), 2)}
+
+
 def _pick(d: dict[str, Any] | None) -> dict[str, float | None]:
     d = d or {}
     return {k: (None if d.get(k) is None or d.get(k) != d.get(k) else round(float(d[k]), 1))
             for k in ("p50", "p99", "p99_9", "max")}
 
 
-def timing_summary(plant: dict[str, Any], ctrl: dict[str, Any]) -> dict[str, Any]:
-    # bus load over the run's simulated time: what this traffic puts on a 500 kbit/s bus at 1 kHz
-    # (in lock-step the pair runs faster than real time; per wall second the figure would mean nothing)
+def bus_load_pct(plant: dict[str, Any], ctrl: dict[str, Any]) -> float | None:
+    """The bus load a real-time run put on the bus: both nodes' worst-case frame times (at the DBC's bit
+    rates) over the run's scenario time (its cycles at 1 ms). None for a lock-step run: it runs faster than
+    real time and answers every frame as soon as it can, so no figure of it means a bus load."""
     sim_s = (plant.get("cycles") or 0) * 1e-3
-    bits = plant.get("tx_bits", 0) + ctrl.get("tx_bits", 0)
+    if plant.get("mode") == "lockstep" or not sim_s:
+        return None
+    busy = plant.get("tx_bus_time_s", 0.0) + ctrl.get("tx_bus_time_s", 0.0)
+    return round(100.0 * busy / sim_s, 2)
+
+
+def timing_summary(plant: dict[str, Any], ctrl: dict[str, Any]) -> dict[str, Any]:
     e2e = plant.get("e2e", {})
     return {
         "loop_lateness_us": _pick(plant.get("loop_lateness_us")),
@@ -258,6 +281,6 @@ def timing_summary(plant: dict[str, Any], ctrl: dict[str, Any]) -> dict[str, Any
         "cycles": plant.get("cycles"),
         "stale_command_cycles": plant.get("stale_command_cycles"),
         "frames_lost": int(plant.get("stale_command_cycles", 0)) + int(e2e.get("wrong_sequence", 0)),
-        "bus_load_pct": round(100.0 * bits / (sim_s * 500_000), 2) if sim_s else None,
+        "bus_load_pct": bus_load_pct(plant, ctrl),
     }
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -31,10 +32,11 @@ class Quantisers:
     speed_request: Quantise = _identity
 
     @classmethod
-    def from_dbc(cls) -> Quantisers:
-        from hil.canbus.codec import Codec
+    def from_dbc(cls, dbc: str | Path | None = None) -> Quantisers:
+        """From ``dbc`` (default: the run's DBC, :func:`hil.canbus.codec.dbc_path`)."""
+        from hil.canbus.codec import Codec, dbc_path
 
-        codec = Codec()
+        codec = Codec(dbc_path(dbc))
         return cls(feedback=codec.quantiser("INV_Feedback").q,
                    command=codec.quantiser("MCU_CurrentCmd").q,
                    speed_request=codec.quantiser("VCU_SpeedRequest").q)

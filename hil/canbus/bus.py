@@ -4,7 +4,8 @@ Spec syntax (:func:`parse_bus_spec`)::
 
     vcan0, can0                        bare name = socketcan channel
     socketcan:vcan0                    any python-can interface, then ':', then its channel
-    udp_multicast:239.74.163.2[:port]  (fd=False added; only inside a private netns, see netns.py)
+    udp_multicast:239.74.163.2[:port]  (fd=False added, open_bus(fd=True) overrides; only inside a private
+                                       netns, see netns.py)
     virtual:name                       in-process
     pcan:PCAN_USBBUS1, ...
     ""                                 python-can's own config (~/can.conf, CAN_INTERFACE, CAN_CHANNEL...)
@@ -252,13 +253,17 @@ class FilteredBus(can.BusABC):
         self.inner.shutdown()
 
 
-def open_bus(spec: str | BusSpec, *, receive_own: bool = False, own_tx_ids: Iterable[int] = ()) -> can.BusABC:
+def open_bus(spec: str | BusSpec, *, receive_own: bool = False, own_tx_ids: Iterable[int] = (),
+             fd: bool = False) -> can.BusABC:
     """Open the bus ``spec`` (a ``--bus`` string or a :class:`BusSpec`).
 
     :param receive_own: deliver this bus's own transmissions back to it (socketcan/virtual
         ``receive_own_messages``; udp_multicast echoes anyway). When True, ``own_tx_ids`` is ignored.
     :param own_tx_ids: IDs this node sends; received frames with these IDs are dropped
         (:class:`FilteredBus`), which removes udp_multicast's echo and gives every transport the same view.
+    :param fd: open it for CAN FD frames (python-can ``fd=True``: socketcan CAN_RAW_FD_FRAMES, where a vcan
+        needs ``mtu 72``; udp_multicast carries FD frames). A classical bus (the default) refuses to send FD
+        frames and udp_multicast drops received ones, as a classical CAN controller would not take them.
 
     Refuses udp_multicast outside a private network namespace (:func:`hil.canbus.netns.is_private_netns`)
     unless the environment sets ``HIL_ALLOW_MULTICAST=1``. Failures raise one-line BusError/ConfigError.
@@ -266,6 +271,8 @@ def open_bus(spec: str | BusSpec, *, receive_own: bool = False, own_tx_ids: Iter
     bs = spec if isinstance(spec, BusSpec) else parse_bus_spec(spec)
     text = spec if isinstance(spec, str) else str(bs)
     kwargs = dict(bs.kwargs)
+    if fd:
+        kwargs["fd"] = True
     if bs.interface == "socketcan":
         _check_socketcan(text, str(bs.channel))
     if bs.interface == "udp_multicast":

@@ -10,21 +10,45 @@ that byte (its position comes from the DBC) after cantools has encoded the rest 
 
 from __future__ import annotations
 
-import math
+import os
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import can
 import cantools
-from cantools.database.conversion import IdentityConversion, LinearConversion
 
+from hil.canbus.busload import FD_LENGTHS, BusProfile, worst_case_load
 from hil.canbus.e2e import COUNTER_MODULO, E2EChecker, E2EState, crc8
+from hil.canbus.message import GENERIC, IDENTITY, LINEAR, NUM_ERRORS, MessageInfo
 from hil.errors import DbcError
 
-__all__ = ["DEFAULT_DBC", "REQUIRED", "Codec", "Encoder", "Quantiser", "Decoded", "RxTracker"]
+__all__ = ["DEFAULT_DBC", "FD_DBC", "FD_ENV", "REQUIRED", "Codec", "Encoder", "Quantiser", "Decoded", "RxTracker",
+           "dbc_path"]
 
 DEFAULT_DBC = Path(__file__).resolve().parents[2] / "dbc" / "hil_ev.dbc"
+#: the CAN FD profile: the same messages as FD frames with the bit-rate switch (tools/make_fd_dbc.py)
+FD_DBC = DEFAULT_DBC.with_name("hil_ev_fd.dbc")
+#: ``HIL_CAN_FD=1`` makes the CAN FD profile the default of every command (``--fd`` / ``--no-fd`` decide)
+FD_ENV = "HIL_CAN_FD"
+
+
+def fd_default() -> bool:
+    """The CAN FD profile's default from the environment (``HIL_CAN_FD``: 1/yes/true or 0/no/false/empty)."""
+    text = os.environ.get(FD_ENV, "").strip().lower()
+    if text in ("", "0", "no", "false"):
+        return False
+    if text in ("1", "yes", "true"):
+        return True
+    raise DbcError(f"environment {FD_ENV}={os.environ[FD_ENV]!r}: expected 1 or 0")
+
+
+def dbc_path(dbc: str | Path | None = None, fd: bool | None = None) -> Path:
+    """The DBC of a run: ``dbc`` if given, else the CAN FD profile's (``fd``, default from ``HIL_CAN_FD``)
+    or the classical one."""
+    if dbc is not None:
+        return Path(dbc)
+    return FD_DBC if (fd_default() if fd is None else fd) else DEFAULT_DBC
 
 #: message name -> (signal prefix, payload signals) that the daemons rely on; each also has
 #: ``<prefix>_Counter`` and ``<prefix>_CRC``.
@@ -41,8 +65,6 @@ REQUIRED: dict[str, tuple[str, tuple[str, ...]]] = {
     "MCU_Diag": ("CtrlDg", ("E2EErrors", "Timeouts", "UnknownFrames", "Uptime")),
 }
 
-_IDENTITY, _LINEAR, _GENERIC = 0, 1, 2
-_NUM_ERRORS = (ValueError, OverflowError, TypeError, KeyError)
 _NUMBER = (int, float)
 
 
@@ -67,133 +89,24 @@ def _display(path: Path) -> str:
         return str(path)
 
 
-def _fmt(x: float) -> str:
-    return f"{x:g}" if isinstance(x, float) else str(x)
-
-
-class _Sig:
-    """Precomputed facts about one payload signal (the quantiser's and the range check's fast path)."""
-
-    __slots__ = ("name", "kind", "scale", "offset", "lo", "hi", "minimum", "maximum", "unit", "conv",
-                 "choices", "raw_min", "raw_max")
-
-    def __init__(self, sig: Any) -> None:
-        conv = sig.conversion
-        self.name: str = sig.name
-        self.conv = conv
-        self.choices = conv.choices
-        self.scale = conv.scale
-        self.offset = conv.offset
-        if type(conv) is IdentityConversion and not conv.is_float:
-            self.kind = _IDENTITY
-        elif type(conv) is LinearConversion and not conv.is_float:
-            self.kind = _LINEAR
-        else:
-            self.kind = _GENERIC
-        self.minimum = sig.minimum
-        self.maximum = sig.maximum
-        # exactly cantools' tolerance (Message._assert_signal_values_valid)
-        tol = abs(conv.scale) * 1e-6
-        self.lo = -math.inf if sig.minimum is None else sig.minimum - tol
-        self.hi = math.inf if sig.maximum is None else sig.maximum + tol
-        self.unit = f" {sig.unit}" if sig.unit else ""
-        bits = sig.length
-        self.raw_min = -(1 << (bits - 1)) if sig.is_signed else 0
-        self.raw_max = (1 << (bits - 1)) - 1 if sig.is_signed else (1 << bits) - 1
-
-    def range_text(self) -> str:
-        return f"[{_fmt(self.minimum)}, {_fmt(self.maximum)}]{self.unit}"
-
-
-class _MsgInfo:
-    """A DBC message plus what the codec derived from it."""
-
-    def __init__(self, codec: Codec, msg: Any) -> None:
-        self.msg = msg
-        self.name: str = msg.name
-        self.frame_id: int = msg.frame_id
-        self.dlc: int = msg.length
-        where = f"{codec.display}: message {msg.name}"
-        counters = [s for s in msg.signals if s.name.endswith("_Counter")]
-        crcs = [s for s in msg.signals if s.name.endswith("_CRC")]
-        if msg.cycle_time and (len(counters) != 1 or len(crcs) != 1):
-            raise DbcError(f"{where} is cyclic but lacks exactly one <Prefix>_Counter and one <Prefix>_CRC")
-        self.counter_name: str | None = counters[0].name if counters else None
-        self.crc_name: str | None = crcs[0].name if crcs else None
-        self.crc_byte = -1
-        if crcs:
-            c = crcs[0]
-            if (c.length != 8 or c.start % 8 or c.byte_order != "little_endian" or c.is_signed
-                    or c.scale != 1 or c.offset != 0):
-                raise DbcError(f"{where}: {c.name} must be an unsigned 8-bit Intel signal on a byte boundary")
-            self.crc_byte = c.start // 8
-        if counters and (counters[0].length != 4 or counters[0].is_signed or counters[0].scale != 1
-                         or counters[0].offset != 0):
-            raise DbcError(f"{where}: {counters[0].name} must be an unsigned 4-bit signal with scale 1")
-        # CRC register after the data ID bytes (low, high): the constant prefix of every CRC of this message
-        self.crc_seed = crc8(bytes((self.frame_id & 0xFF, self.frame_id >> 8))) ^ 0xFF
-        e2e = {self.counter_name, self.crc_name}
-        self.sigs = tuple(_Sig(s) for s in msg.signals if s.name not in e2e)
-        self.sig_by_name = {s.name: s for s in self.sigs}
-        for s in self.sigs:
-            for bound in (s.minimum, s.maximum):
-                if bound is None:
-                    continue
-                raw = s.conv.numeric_scaled_to_raw(bound)
-                if not s.raw_min <= raw <= s.raw_max:
-                    raise DbcError(f"{where}: signal {s.name} range {s.range_text()} does not fit its "
-                                   f"raw range [{s.raw_min}, {s.raw_max}]")
-
-    def crc_of(self, data: bytes | bytearray) -> int:
-        k = self.crc_byte
-        return crc8(data[1:] if k == 0 else data[:k] + data[k + 1:], self.crc_seed)
-
-    def check_values(self, values: Mapping[str, Any]) -> None:
-        """Raise DbcError naming the problem if cantools' strict encode would reject ``values``."""
-        if not isinstance(values, Mapping):
-            raise DbcError(f"{self.name}: signal values must be a mapping, got {type(values).__name__}")
-        missing = [s.name for s in self.sigs if s.name not in values]
-        if missing:
-            raise DbcError(f"{self.name}: missing signal(s) {', '.join(missing)}")
-        extra = sorted(k for k in values if k not in self.sig_by_name and k not in (self.counter_name,
-                                                                                   self.crc_name))
-        if extra:
-            raise DbcError(f"{self.name}: unknown signal(s) {', '.join(map(str, extra))}")
-        for s in self.sigs:
-            v = values[s.name]
-            if not isinstance(v, (int, float, str)):
-                raise DbcError(f"{self.name}: signal {s.name} needs an int or float (or a choice name), "
-                               f"got {type(v).__module__}.{type(v).__qualname__} {v!r}")
-            try:
-                if isinstance(v, str):
-                    s.conv.choice_to_number(v)
-                    continue
-                raw = s.conv.numeric_scaled_to_raw(v)
-            except _NUM_ERRORS:
-                raise DbcError(f"{self.name}: signal {s.name} cannot encode {v!r} "
-                               f"(range {s.range_text()})") from None
-            if s.choices and raw in s.choices:
-                continue
-            if not s.lo <= v <= s.hi:
-                raise DbcError(f"{self.name}: signal {s.name} = {v!r}{s.unit} is outside its range "
-                               f"{s.range_text()}")
-
-
 class Encoder:
     """Builds the frames of one message and owns its alive counter.
 
     ``next_counter`` (0..15) is the counter the next normal :meth:`encode` call puts in the frame.
     """
 
-    __slots__ = ("info", "next_counter", "_check", "_encode", "_id", "_dlc", "_cnt", "_crc", "_k", "_seed")
+    __slots__ = ("info", "next_counter", "_check", "_encode", "_id", "_dlc", "_fd", "_brs", "_cnt", "_crc", "_k",
+                 "_seed")
 
-    def __init__(self, info: _MsgInfo) -> None:
+    def __init__(self, info: MessageInfo) -> None:
         self.info = info
         self.next_counter = 0
         self._check = Quantiser(info).q
         self._encode = info.msg.encode
         self._id = info.frame_id
         self._dlc = info.dlc
+        self._fd = info.is_fd
+        self._brs = info.brs
         self._cnt = info.counter_name
         self._crc = info.crc_name
         self._k = info.crc_byte
@@ -205,7 +118,7 @@ class Encoder:
 
     def encode(self, values: Mapping[str, Any], timestamp: float = 0.0, *, counter: int | None = None,
                corrupt_crc: bool = False) -> can.Message:
-        """Encode ``values`` (every payload signal, physical units) into a classical CAN frame.
+        """Encode ``values`` (every payload signal, physical units) into a frame (CAN FD if the DBC says so).
 
         Counter and CRC are filled here and need not be in ``values`` (if present they are overwritten).
         ``counter`` forces the alive counter of this one frame (fault injection: repeat, skip) without
@@ -239,7 +152,7 @@ class Encoder:
             if counter is None:
                 self.next_counter = (c + 1) % COUNTER_MODULO
         return can.Message(timestamp=timestamp, arbitration_id=self._id, data=buf, is_extended_id=False,
-                           is_fd=False, dlc=self._dlc, check=False)
+                           is_fd=self._fd, bitrate_switch=self._brs, dlc=self._dlc, check=False)
 
 
 class Quantiser:
@@ -255,7 +168,7 @@ class Quantiser:
 
     __slots__ = ("info", "_sigs", "_n")
 
-    def __init__(self, info: _MsgInfo) -> None:
+    def __init__(self, info: MessageInfo) -> None:
         self.info = info
         self._sigs = tuple((s.name, s.kind, s.scale, s.offset, s.lo, s.hi, s) for s in info.sigs)
         self._n = len(info.sigs)
@@ -271,14 +184,14 @@ class Quantiser:
             for name, kind, scale, offset, lo, hi, s in self._sigs:
                 v = values[name]
                 if not isinstance(v, _NUMBER):  # cantools encodes only int/float (and choice names)
-                    if kind != _GENERIC or not isinstance(v, str):
+                    if kind != GENERIC or not isinstance(v, str):
                         raise TypeError
-                if kind == _LINEAR:
+                if kind == LINEAR:
                     raw = round((v - offset) / scale)
                     if not lo <= v <= hi:
                         raise ValueError
                     out[name] = raw * scale + offset
-                elif kind == _IDENTITY:
+                elif kind == IDENTITY:
                     raw = round(v)
                     if not lo <= v <= hi:
                         raise ValueError
@@ -292,7 +205,7 @@ class Quantiser:
                         if not (s.choices and raw in s.choices) and not lo <= v <= hi:
                             raise ValueError
                     out[name] = conv.raw_to_scaled(raw, False)
-        except _NUM_ERRORS:
+        except NUM_ERRORS:
             self.info.check_values(values)
             raise DbcError(f"{self.info.name}: cannot encode {dict(values)!r}") from None
         if len(values) != self._n:
@@ -303,8 +216,13 @@ class Quantiser:
 class Codec:
     """The DBC, loaded strictly and checked against :data:`REQUIRED`.
 
-    :param path: the DBC file (default :data:`DEFAULT_DBC`). Load errors, missing messages or signals and
-        malformed counter/CRC signals raise DbcError naming the file and what is wrong.
+    :param path: the DBC file (default :data:`DEFAULT_DBC`; :data:`FD_DBC` is the CAN FD profile). Load errors,
+        missing messages or signals, malformed counter/CRC signals and a missing bit rate raise DbcError naming
+        the file and what is wrong.
+
+    ``profile`` is the bus the DBC describes (:class:`~hil.canbus.busload.BusProfile`): the nominal bit rate
+    from ``Baudrate``; with ``BusType "CAN FD"`` also the data-phase rate from ``BaudrateCANFD``.
+    Messages may be CAN FD frames (``VFrameFormat StandardCAN_FD``, lengths up to 64 bytes) only on an FD bus.
     """
 
     def __init__(self, path: str | Path = DEFAULT_DBC) -> None:
@@ -317,8 +235,8 @@ class Codec:
         except Exception as exc:  # cantools raises several unrelated types (ParseError, UnsupportedDatabaseFormatError, ...)
             text = " ".join(str(exc).split())
             raise DbcError(f"{self.display}: cannot load DBC: {text}") from None
-        self._by_name: dict[str, _MsgInfo] = {}
-        self._by_id: dict[int, _MsgInfo] = {}
+        self._by_name: dict[str, MessageInfo] = {}
+        self._by_id: dict[int, MessageInfo] = {}
         for name, (prefix, sigs) in REQUIRED.items():
             try:
                 msg = self.db.get_message_by_name(name)
@@ -328,15 +246,40 @@ class Codec:
             for sig in (*sigs, "Counter", "CRC"):
                 if f"{prefix}_{sig}" not in have:
                     raise DbcError(f"{self.display}: message {name} lacks signal {prefix}_{sig}")
+        self.profile = self._profile()
         for msg in self.db.messages:
-            if msg.is_extended_frame or msg.is_fd or msg.length > 8:
-                raise DbcError(f"{self.display}: message {msg.name} must be a classical CAN frame with an "
-                               f"11-bit ID and DLC <= 8")
-            info = _MsgInfo(self, msg)
+            if msg.is_extended_frame:
+                raise DbcError(f"{self.display}: message {msg.name} must have an 11-bit ID")
+            if msg.is_fd and not self.profile.is_fd:
+                raise DbcError(f"{self.display}: message {msg.name} is a CAN FD frame on a classical CAN bus "
+                               f"(BusType is not \"CAN FD\")")
+            if msg.length not in (FD_LENGTHS if msg.is_fd else range(9)):
+                kind = f"CAN FD frame: one of {', '.join(map(str, FD_LENGTHS))}" if msg.is_fd \
+                    else "classical CAN frame: 0..8"
+                raise DbcError(f"{self.display}: message {msg.name} has {msg.length} bytes ({kind})")
+            info = MessageInfo(self.display, msg)
             self._by_name[msg.name] = info
             self._by_id[msg.frame_id] = info
 
-    def _info(self, name: str) -> _MsgInfo:
+    def _profile(self) -> BusProfile:
+        attrs = self.db.dbc.attributes if self.db.dbc is not None else {}
+
+        def rate(name: str) -> int:
+            attr = attrs.get(name)
+            try:
+                value = int(attr.value) if attr is not None else 0
+            except (TypeError, ValueError):
+                value = 0
+            if value <= 0:
+                raise DbcError(f"{self.display}: needs the bus attribute {name} (bit/s, e.g. BA_ \"{name}\" "
+                               f"{500000 if name == 'Baudrate' else 2000000};)")
+            return value
+
+        bus_type = attrs.get("BusType")
+        is_fd = bus_type is not None and bus_type.value == "CAN FD"
+        return BusProfile(rate("Baudrate"), rate("BaudrateCANFD") if is_fd else None)
+
+    def _info(self, name: str) -> MessageInfo:
         try:
             return self._by_name[name]
         except KeyError:
@@ -400,6 +343,11 @@ class Codec:
             r = info.msg.get_signal_by_name(s.name).raw_initial or 0
             out[s.name] = s.conv.raw_to_scaled(r if s.conv.is_float else int(r), False)
         return out
+
+    def worst_case_load(self) -> float:
+        """Worst-case load (0..1) of the DBC's cyclic messages on its bus (:mod:`hil.canbus.busload`)."""
+        return worst_case_load(self.profile, ((i.dlc, i.msg.cycle_time / 1000.0, i.is_fd, i.brs, False)
+                                              for i in self._by_name.values() if i.msg.cycle_time))
 
     def senders(self, msg_name: str) -> list[str]:
         """The sending node(s) of ``msg_name``."""

@@ -7,6 +7,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from hil.canbus.codec import dbc_path
 from hil.cli.common import add_controller_args, add_plant_args, run_main
 from hil.daemon.common import Say, add_common_daemon_args, outputs_from_args, rt_from_args
 
@@ -41,7 +42,7 @@ def _body(args: argparse.Namespace) -> int:
     controller = make_controller(args.controller, gains, nominal_model(cfg))
     faults = load_scenario(args.scenario).faults if args.scenario else ()
     settings = CtrlSettings(bus=args.bus, faults=faults, lockstep=args.lockstep, fb_timeout_s=args.fb_timeout_ms / 1e3,
-                            duration_s=args.duration, cycle_s=1.0 / cfg.simulation.cycle_hz, dbc=args.dbc,
+                            duration_s=args.duration, cycle_s=1.0 / cfg.simulation.cycle_hz, dbc=str(dbc_path(args.dbc, args.fd)),
                             rt=rt_from_args(args), outputs=outputs_from_args(args))
     return CtrlDaemon(controller, settings, Say("hil-ctrl", args.quiet)).run()
 

@@ -21,7 +21,7 @@ from collections.abc import Sequence
 
 import can
 
-from hil.cli.common import EXIT_OK, run_main
+from hil.cli.common import EXIT_OK, add_dbc_args, run_main
 
 KINDS = ("flood", "fuzz", "spoof", "stale")
 
@@ -39,23 +39,23 @@ def build_parser() -> argparse.ArgumentParser:
                    help="message for spoof/stale (default MCU_CurrentCmd)")
     p.add_argument("--delay", type=float, default=0.0, metavar="S", help="wait S seconds before starting")
     p.add_argument("--seed", type=int, default=0, help="random seed (fuzz, spoof)")
-    p.add_argument("--dbc", default=None, metavar="FILE", help="DBC file (default dbc/hil_ev.dbc)")
+    add_dbc_args(p)
     return p
 
 
 def _body(args: argparse.Namespace) -> int:
     from hil.canbus.bus import open_bus
-    from hil.canbus.codec import DEFAULT_DBC, Codec
+    from hil.canbus.codec import Codec, dbc_path
     from hil.errors import ConfigError
 
     if args.rate <= 0 or args.duration <= 0 or args.count < 1:
         raise ConfigError("--rate, --duration and --count must be positive")
-    codec = Codec(args.dbc or DEFAULT_DBC)
+    codec = Codec(dbc_path(args.dbc, args.fd))
     if args.kind in ("spoof", "stale") and args.message not in codec.message_names:
         raise ConfigError(f"--message {args.message!r}: not in the DBC (known: {', '.join(codec.message_names)})")
     rng = random.Random(args.seed)
     our_ids = [codec.frame_id(n) for n in codec.message_names]
-    bus = open_bus(args.bus)
+    bus = open_bus(args.bus, fd=codec.profile.is_fd)
     sent = errors = 0
     try:
         time.sleep(args.delay)

@@ -7,8 +7,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from hil.cli.common import (EXIT_INVALID, EXIT_OK, add_controller_args, add_plant_args, format_metrics, print_json,
-                            run_main)
+from hil.cli.common import (EXIT_INVALID, EXIT_OK, add_controller_args, add_dbc_args, add_plant_args,
+                            format_metrics, print_json, run_main)
 
 
 def _cmd_sim(args: argparse.Namespace) -> int:
@@ -24,7 +24,11 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     plant_cfg = load_plant_config(Path(args.config) if args.config else None)
     gains_name, gains = gain_set(args.gains, Path(args.gains_file) if args.gains_file else None)
-    signals = simulate(scenario, args.controller, gains, plant_cfg)
+    from hil.app.sim import Quantisers
+    from hil.canbus.codec import dbc_path
+
+    signals = simulate(scenario, args.controller, gains, plant_cfg,
+                       Quantisers.from_dbc(dbc_path(args.dbc, args.fd)))
     metrics = compute_metrics(signals, scenario, has_observer=has_observer(args.controller))
     if args.out:
         out = Path(args.out)
@@ -57,7 +61,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
                       gains=args.gains, bus=args.bus, lockstep=args.lockstep, out=Path(args.out),
                       config=Path(args.config) if args.config else None, rt=args.rt,
                       rrd=not args.no_rrd, rerun_connect=args.rerun_connect,
-                      kill_ctrl_at_s=args.kill_ctrl_at, restart_after_s=args.restart_after, twin=args.twin)
+                      kill_ctrl_at_s=args.kill_ctrl_at, restart_after_s=args.restart_after, twin=args.twin,
+                      dbc=args.dbc, fd=args.fd)
     say = (lambda s: print(f"hil run: {s}", file=_sys.stderr, flush=True)) if not args.json else None
     result = run(opts, progress=say)
     if args.json:
@@ -70,8 +75,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
               f"{t['loop_lateness_us']['max']} us")
         print(f"  round trip p50/p99/max     {t['round_trip_us']['p50']}/{t['round_trip_us']['p99']}/"
               f"{t['round_trip_us']['max']} us")
-        print(f"  deadline misses {t['deadline_misses']}, frames lost {t['frames_lost']}, "
-              f"bus load {t['bus_load_pct']} %")
+        load = "n/a (lock-step)" if t["bus_load_pct"] is None else f"{t['bus_load_pct']} %"
+        print(f"  deadline misses {t['deadline_misses']}, frames lost {t['frames_lost']}, bus load {load} "
+              f"({result['can']['profile']}; worst case of the DBC {result['can']['worst_case_load_pct']} %)")
         for key, path in result["outputs"].items():
             print(f"  {key}: {path}")
         v = result["verdict"]
@@ -115,6 +121,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", help="scenario name (config/scenarios/NAME.yaml) or path to a YAML file")
     add_controller_args(p)
     add_plant_args(p)
+    add_dbc_args(p)
     p.add_argument("--out", metavar="DIR", help="write DIR/signals.npz")
     p.add_argument("--json", action="store_true", help="print one JSON object with the metrics")
     p.set_defaults(func=_cmd_sim)
@@ -132,6 +139,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="auto (default): vcan0 if it exists, else udp_multicast in a private network "
                         "namespace; or any --bus spec of hil-plant")
     p.add_argument("--lockstep", action="store_true", help="deterministic lock-step instead of real time")
+    add_dbc_args(p)
     p.add_argument("--no-rt", dest="rt", action="store_false", default=True,
                    help="skip the daemons' real-time set-up")
     p.add_argument("--out", metavar="DIR", default="out/run",

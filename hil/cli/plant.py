@@ -7,6 +7,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from hil.canbus.codec import dbc_path
 from hil.cli.common import add_plant_args, run_main
 from hil.daemon.common import Say, add_common_daemon_args, outputs_from_args, rt_from_args
 
@@ -42,7 +43,7 @@ def _body(args: argparse.Namespace) -> int:
     cfg = load_plant_config(Path(args.config) if args.config else None)
     scenario = load_scenario(args.scenario)
     settings = PlantSettings(bus=args.bus, lockstep=args.lockstep, cmd_timeout_s=args.cmd_timeout_ms / 1e3,
-                             resync_frames=args.resync_frames, wait_peer_s=args.wait_peer, dbc=args.dbc,
+                             resync_frames=args.resync_frames, wait_peer_s=args.wait_peer, dbc=str(dbc_path(args.dbc, args.fd)),
                              started_file=args.started_file, rt=rt_from_args(args),
                              outputs=outputs_from_args(args))
     return PlantDaemon(cfg, scenario, settings, Say("hil-plant", args.quiet)).run()

@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from hil.cli.common import EXIT_FAIL, EXIT_INTERRUPTED, EXIT_OK, print_json
+from hil.cli.common import EXIT_FAIL, EXIT_INTERRUPTED, EXIT_OK, add_dbc_args, print_json
 
 REPLAY_EPILOG = """\
 examples:
@@ -57,7 +57,7 @@ def add_replay_parser(sub: Any) -> argparse.ArgumentParser:
     which.add_argument("--sender", metavar="NODES",
                        help="only frames the DBC says these nodes send, comma-separated (the plant's side: "
                             "PLANT,VCU)")
-    p.add_argument("--dbc", metavar="FILE", default=None, help="DBC file (default: dbc/hil_ev.dbc)")
+    add_dbc_args(p)
     rerun = p.add_argument_group("controller re-run (--rerun-controller)")
     rerun.add_argument("--gains", default=None, metavar="SET",
                        help="gain set from config/controllers.yaml (default: the file's default)")
@@ -101,9 +101,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def _codec(args: argparse.Namespace) -> Any:
-    from hil.canbus.codec import DEFAULT_DBC, Codec
+    from hil.canbus.codec import Codec, dbc_path
 
-    return Codec(args.dbc or DEFAULT_DBC)
+    return Codec(dbc_path(args.dbc, args.fd))
 
 
 def _timed(args: argparse.Namespace) -> int:
@@ -134,7 +134,7 @@ def _timed(args: argparse.Namespace) -> int:
         raise ConfigError(f"{args.log}: no frame matches ({what}); {len(frames)} frames in the log")
     if not (args.speed > 0 and args.speed != float("inf")):
         raise ConfigError(f"--speed must be a positive number, got {args.speed:g}")
-    bus = open_bus(args.bus)
+    bus = open_bus(args.bus, fd=any(m.is_fd for m in chosen))  # CAN FD frames need an FD bus
     try:
         replayer = Replayer(chosen, bus, speed=args.speed, passes=passes)
     except BaseException:

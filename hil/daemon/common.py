@@ -14,14 +14,9 @@ from typing import Any
 
 import can
 
+from hil.canbus.busload import BusProfile
+from hil.cli.common import add_dbc_args
 from hil.realtime.rt import RtOptions
-
-BITRATE = 500_000
-
-
-def worst_case_frame_bits(dlc: int) -> int:
-    """Classical CAN, 11-bit ID: bits on the wire incl. worst-case stuffing and 3 bits interframe space."""
-    return 47 + 8 * dlc + (34 + 8 * dlc - 1) // 4
 
 
 class Stop(BaseException):
@@ -50,22 +45,25 @@ def block_stop_signals() -> None:
 
 @dataclass
 class TxCounter:
-    """Frames and worst-case bits this node put on the bus (for the bus-load figure)."""
+    """Frames this node put on the bus and the worst-case bus time they took (for the bus-load figure), at
+    the bit rates of ``profile`` (the DBC's; classical or CAN FD frames as sent)."""
 
+    profile: BusProfile
     frames: int = 0
-    bits: int = 0
+    bus_time_s: float = 0.0
     errors: int = 0
     last_error: str = ""
 
     def count(self, msg: can.Message) -> None:
         self.frames += 1
-        self.bits += worst_case_frame_bits(msg.dlc)
+        self.bus_time_s += self.profile.frame_time_s(len(msg.data), is_fd=msg.is_fd, brs=msg.bitrate_switch)
 
     def stats(self, wall_s: float) -> dict[str, Any]:
-        """``tx_frames``, ``tx_bits``, ``tx_errors``, ``tx_last_error`` and ``bus_load_pct`` over ``wall_s``."""
-        return {"tx_frames": self.frames, "tx_bits": self.bits, "tx_errors": self.errors,
+        """``tx_frames``, ``tx_bus_time_s``, ``tx_errors``, ``tx_last_error`` and ``bus_load_pct`` over
+        ``wall_s``."""
+        return {"tx_frames": self.frames, "tx_bus_time_s": self.bus_time_s, "tx_errors": self.errors,
                 "tx_last_error": self.last_error or None,
-                "bus_load_pct": 100.0 * self.bits / (wall_s * BITRATE) if wall_s else None}
+                "bus_load_pct": 100.0 * self.bus_time_s / wall_s if wall_s else None}
 
 
 @dataclass
@@ -159,7 +157,7 @@ def add_common_daemon_args(p: Any, *, fifo_priority: int = 50) -> None:
     p.add_argument("--bus", required=True, metavar="SPEC",
                    help="CAN bus: vcan0 (socketcan), socketcan:can0, udp_multicast:239.74.163.2 (inside a "
                         "private netns), virtual:NAME, pcan:PCAN_USBBUS1, ... ('' = python-can's own config)")
-    p.add_argument("--dbc", metavar="FILE", default=None, help="DBC file (default: dbc/hil_ev.dbc)")
+    add_dbc_args(p)
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--realtime", dest="lockstep", action="store_false", default=False,
                       help="run on the wall clock, 1 kHz absolute deadlines (default)")

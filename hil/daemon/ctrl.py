@@ -61,7 +61,7 @@ class CtrlDaemon:
                                  max_delta_counter=MAX_DELTA_COUNTER)
         c = self.codec
         self.tx_ids = c.tx_ids("CTRL")
-        self.tx = TxCounter()
+        self.tx = TxCounter(self.codec.profile)
         self.lateness = LatencyStats()
         self.compute = LatencyStats()
         self.k = -1
@@ -90,7 +90,7 @@ class CtrlDaemon:
 
     def _open(self) -> None:
         out = self.s.outputs
-        self.bus = open_bus(self.s.bus, own_tx_ids=self.tx_ids)
+        self.bus = open_bus(self.s.bus, own_tx_ids=self.tx_ids, fd=self.codec.profile.is_fd)
         self.rec, self.log = open_outputs(out, CTRL_SIGNALS, blueprint=False)
         self.event_log.rec = self.rec
         self.txr = Transmitter(self.bus, self.codec, ("MCU_CurrentCmd", "MCU_Status", "MCU_Timing", "MCU_Diag"),

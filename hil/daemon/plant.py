@@ -85,7 +85,7 @@ class PlantDaemon:
         self.txr: Transmitter | None = None
         self.tx_ids = c.tx_ids("PLANT", "VCU")
         self.id_status = c.frame_id("MCU_Status")
-        self.tx = TxCounter()
+        self.tx = TxCounter(self.codec.profile)
         self.round_trip = LatencyStats()
         self.round_trip_handled = LatencyStats()
         self.frame_age = LatencyStats()
@@ -119,7 +119,7 @@ class PlantDaemon:
     # ------------------------------------------------------------------------------------------ set-up
     def _open(self) -> None:
         out = self.s.outputs
-        self.bus = open_bus(self.s.bus, own_tx_ids=self.tx_ids)
+        self.bus = open_bus(self.s.bus, own_tx_ids=self.tx_ids, fd=self.codec.profile.is_fd)
         self.rec, self.log = open_outputs(out, PLANT_SIGNALS, blueprint=True)
         self.event.rec = self.rec
         self.txr = Transmitter(self.bus, self.codec, (

@@ -57,3 +57,41 @@ def test_lockstep_over_bus_reproduces_sim(controller, lockstep_run, sim_referenc
     assert ctrl["e2e"]["repeated"] == ctrl["e2e"]["wrong_sequence"] == ctrl["e2e"]["error"] == 0
     assert ctrl["feedback_frames"] == n
     assert run.result["timing"]["frames_lost"] == 0
+    # a lock-step run has no bus load: it runs as fast as the pair answers, not at the DBC's cycle times
+    assert run.result["timing"]["bus_load_pct"] is None
+
+
+def test_lockstep_fd_over_bus_equals_sim_bit_for_bit(new_bus_spec, tmp_path, scenario):
+    """The CAN FD profile (dbc/hil_ev_fd.dbc) over the bus: FD frames with the bit-rate switch, every one
+    checked (counter +1, CRC) by a codec of the FD DBC, and the run equals `hil sim` exactly."""
+    from hil.app.runner import RunOptions, run
+    from hil.app.sim import Quantisers, simulate
+    from hil.canbus.codec import FD_DBC, Codec
+    from hil.config import gain_set, load_plant_config
+    from hil.record.canlog import read_log
+
+    result = run(RunOptions(scenario=scenario, controller="smc-smdo", bus=new_bus_spec(), lockstep=True,
+                            out=tmp_path, rrd=False, fd=True))
+    assert result["can"]["fd"] and result["can"]["data_bps"] == 5_000_000
+    assert result["can"]["worst_case_load_pct"] < 30
+    assert result["timing"]["bus_load_pct"] is None
+    from hil.record.signals import load
+
+    bus_signals = load(tmp_path / "signals.npz")
+    sim = simulate(scenario, "smc-smdo", gain_set(None)[1], load_plant_config(None), Quantisers.from_dbc(FD_DBC))
+    assert set(bus_signals) == set(sim)
+    differ = [k for k in sim if not np.array_equal(bus_signals[k], sim[k])]
+    assert not differ, f"FD lock-step differs from hil sim in {differ}"
+
+    codec = Codec(FD_DBC)
+    frames = list(read_log(tmp_path / "bus.log"))
+    assert len(frames) > 2 * round(scenario.duration_s * 1000)
+    last: dict[str, int] = {}
+    for m in frames:
+        assert m.is_fd and m.bitrate_switch, m
+        d = codec.decode(m)
+        assert d is not None and d.dlc_ok and d.crc_ok, m
+        if d.name in last:
+            assert d.counter == (last[d.name] + 1) % 16, f"{d.name}: counter {last[d.name]} -> {d.counter}"
+        last[d.name] = d.counter
+    assert {"MCU_CurrentCmd", "INV_Feedback", "MCU_Status"} <= set(last)

@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import can
 
-from hil.daemon.common import EventLog, PeakHold, Say, TxCounter, worst_case_frame_bits
+import pytest
+
+from hil.canbus.busload import BusProfile
+from hil.daemon.common import EventLog, PeakHold, Say, TxCounter
 
 
 def test_peak_hold_carries_the_block_maximum_into_every_kept_row() -> None:
@@ -18,13 +21,23 @@ def test_peak_hold_carries_the_block_maximum_into_every_kept_row() -> None:
 
 
 def test_tx_counter_bus_load() -> None:
-    tx = TxCounter()
+    tx = TxCounter(BusProfile(500_000))
     for _ in range(1000):
         tx.count(can.Message(arbitration_id=0x60, data=bytes(8), is_extended_id=False))
     stats = tx.stats(1.0)
-    assert stats["tx_frames"] == 1000 and stats["tx_bits"] == 1000 * worst_case_frame_bits(8) == 135_000
-    assert stats["bus_load_pct"] == 27.0
-    assert TxCounter().stats(0.0)["bus_load_pct"] is None
+    # 135 bits (8 bytes, worst-case stuffing) at 2 us each
+    assert stats["tx_frames"] == 1000 and stats["tx_bus_time_s"] == pytest.approx(1000 * 135 / 500e3)
+    assert stats["bus_load_pct"] == pytest.approx(27.0)
+    assert TxCounter(BusProfile(500_000)).stats(0.0)["bus_load_pct"] is None
+
+
+def test_tx_counter_counts_fd_frames_in_both_phases() -> None:
+    tx = TxCounter(BusProfile(500_000, 5_000_000))
+    for brs in (True, False):
+        tx.count(can.Message(arbitration_id=0x60, data=bytes(8), is_extended_id=False, is_fd=True,
+                             bitrate_switch=brs))
+    # 33 bits at 500 kbit/s + 114 at 5 Mbit/s with the switch; all 147 at 500 kbit/s without it
+    assert tx.stats(1.0)["tx_bus_time_s"] == pytest.approx(33 / 500e3 + 114 / 5e6 + 147 / 500e3)
 
 
 def test_event_log_keeps_says_and_records() -> None:
