@@ -1,8 +1,10 @@
 """DBC-driven frame codec: encode/decode with E2E counter and CRC, the in-process quantiser, RX supervision.
 
-The DBC (default :data:`DEFAULT_DBC`) is the single source of truth; there is no hand-written bit packing
-here. cantools packs and unpacks; this module adds, per message, the alive counter and CRC-8 (see
-:mod:`hil.canbus.e2e`) and checks on load that the messages and signals the daemons use exist.
+The DBC (default :data:`DEFAULT_DBC`) is the single source of truth: cantools loads it, and the frame layout
+(bit positions, scaling, ranges) comes from it; :mod:`hil.canbus.message` packs Intel integer signals from that
+layout (tested byte-equal to cantools' strict encode), cantools packs the rest. This module adds, per
+message, the alive counter and CRC-8 (see :mod:`hil.canbus.e2e`) and checks on load that the messages and
+signals the daemons use exist.
 
 The CRC signal ``<P>_CRC`` must be an 8-bit, byte-aligned, unsigned Intel signal: the CRC is written into
 that byte (its position comes from the DBC) after cantools has encoded the rest of the frame.
@@ -20,7 +22,7 @@ import cantools
 
 from hil.canbus.busload import FD_LENGTHS, BusProfile, worst_case_load
 from hil.canbus.e2e import COUNTER_MODULO, E2EChecker, E2EState, crc8
-from hil.canbus.message import GENERIC, IDENTITY, LINEAR, NUM_ERRORS, MessageInfo
+from hil.canbus.message import IDENTITY, LINEAR, MessageInfo
 from hil.errors import DbcError
 
 __all__ = ["DEFAULT_DBC", "FD_DBC", "FD_ENV", "REQUIRED", "Codec", "Encoder", "Quantiser", "Decoded", "RxTracker",
@@ -95,13 +97,12 @@ class Encoder:
     ``next_counter`` (0..15) is the counter the next normal :meth:`encode` call puts in the frame.
     """
 
-    __slots__ = ("info", "next_counter", "_check", "_encode", "_id", "_dlc", "_fd", "_brs", "_cnt", "_crc", "_k",
+    __slots__ = ("info", "next_counter", "_encode", "_id", "_dlc", "_fd", "_brs", "_cnt", "_crc", "_k",
                  "_seed")
 
     def __init__(self, info: MessageInfo) -> None:
         self.info = info
         self.next_counter = 0
-        self._check = Quantiser(info).q
         self._encode = info.msg.encode
         self._id = info.frame_id
         self._dlc = info.dlc
@@ -124,9 +125,10 @@ class Encoder:
         ``counter`` forces the alive counter of this one frame (fault injection: repeat, skip) without
         changing ``next_counter``; otherwise the frame gets ``next_counter``, which then advances mod 16.
         ``corrupt_crc`` inverts the CRC byte. Raises DbcError for missing/unknown signals, non-numbers and
-        out-of-range values: the same rules as cantools' ``strict=True``, checked by the :class:`Quantiser`
-        code (tested equal to cantools), then packed by cantools with ``strict=False``, because the strict
-        check alone costs cantools 6-8 us per frame.
+        out-of-range values: the same rules as cantools' ``strict=True``, checked by
+        :meth:`MessageInfo.raws` (tested equal to cantools), then packed from the DBC's layout by
+        :meth:`MessageInfo.pack` (bytes tested equal to cantools' strict encode; cantools itself packs what
+        that does not cover), because cantools' strict encode costs 6-9 us per frame.
         """
         if counter is None:
             c = self.next_counter
@@ -134,25 +136,32 @@ class Encoder:
             c = counter
         else:
             raise DbcError(f"{self.info.name}: forced counter must be 0..15, got {counter!r}")
-        self._check(values)
-        data = dict(values)
+        info = self.info
+        raws = info.raws(values)  # the checks of cantools' strict encode
         cnt = self._cnt
-        if cnt is not None:
-            data[cnt] = c
-            data[self._crc] = 0  # type: ignore[index]
-        try:
-            raw = self._encode(data, strict=False)
-        except Exception as exc:  # not expected after the check; cantools raises several types
-            raise DbcError(f"{self.info.name}: cannot encode {dict(values)!r}: {exc}") from None
-        buf = bytearray(raw)
+        if info.pack is not None:
+            buf = info.pack(raws, c if cnt is not None else 0)
+        else:
+            buf = self._cantools_encode(values, c)
         if cnt is not None:
             k = self._k
-            crc = crc8(raw[1:] if k == 0 else raw[:k] + raw[k + 1:], self._seed)
+            crc = crc8(buf[1:] if k == 0 else buf[:k] + buf[k + 1:], self._seed)
             buf[k] = crc ^ 0xFF if corrupt_crc else crc
             if counter is None:
                 self.next_counter = (c + 1) % COUNTER_MODULO
         return can.Message(timestamp=timestamp, arbitration_id=self._id, data=buf, is_extended_id=False,
                            is_fd=self._fd, bitrate_switch=self._brs, dlc=self._dlc, check=False)
+
+    def _cantools_encode(self, values: Mapping[str, Any], counter: int) -> bytearray:
+        """cantools packs a message that :meth:`MessageInfo.pack` does not (Motorola, float, multiplexed)."""
+        data = dict(values)
+        if self._cnt is not None:
+            data[self._cnt] = counter
+            data[self._crc] = 0  # type: ignore[index]
+        try:
+            return bytearray(self._encode(data, strict=False))
+        except Exception as exc:  # not expected after the check; cantools raises several types
+            raise DbcError(f"{self.info.name}: cannot encode {dict(values)!r}: {exc}") from None
 
 
 class Quantiser:
@@ -166,12 +175,11 @@ class Quantiser:
     in ``values`` are ignored, as encode overwrites them.
     """
 
-    __slots__ = ("info", "_sigs", "_n")
+    __slots__ = ("info", "_plan")
 
     def __init__(self, info: MessageInfo) -> None:
         self.info = info
-        self._sigs = tuple((s.name, s.kind, s.scale, s.offset, s.lo, s.hi, s) for s in info.sigs)
-        self._n = len(info.sigs)
+        self._plan = tuple((s.name, s.kind, s.scale, s.offset, s.conv) for s in info.sigs)
 
     @property
     def name(self) -> str:
@@ -180,36 +188,13 @@ class Quantiser:
     def q(self, values: Mapping[str, Any]) -> dict[str, Any]:
         """Quantise ``values`` exactly as the bus would (see the class docstring)."""
         out: dict[str, Any] = {}
-        try:
-            for name, kind, scale, offset, lo, hi, s in self._sigs:
-                v = values[name]
-                if not isinstance(v, _NUMBER):  # cantools encodes only int/float (and choice names)
-                    if kind != GENERIC or not isinstance(v, str):
-                        raise TypeError
-                if kind == LINEAR:
-                    raw = round((v - offset) / scale)
-                    if not lo <= v <= hi:
-                        raise ValueError
-                    out[name] = raw * scale + offset
-                elif kind == IDENTITY:
-                    raw = round(v)
-                    if not lo <= v <= hi:
-                        raise ValueError
-                    out[name] = raw
-                else:
-                    conv = s.conv
-                    if isinstance(v, str):
-                        raw = conv.choice_to_number(v)
-                    else:
-                        raw = conv.numeric_scaled_to_raw(v)
-                        if not (s.choices and raw in s.choices) and not lo <= v <= hi:
-                            raise ValueError
-                    out[name] = conv.raw_to_scaled(raw, False)
-        except NUM_ERRORS:
-            self.info.check_values(values)
-            raise DbcError(f"{self.info.name}: cannot encode {dict(values)!r}") from None
-        if len(values) != self._n:
-            self.info.check_values(values)  # raises for unknown keys; counter/CRC keys are allowed
+        for raw, (name, kind, scale, offset, conv) in zip(self.info.raws(values), self._plan):
+            if kind == LINEAR:
+                out[name] = raw * scale + offset
+            elif kind == IDENTITY:
+                out[name] = raw
+            else:
+                out[name] = conv.raw_to_scaled(raw, False)
         return out
 
 
@@ -312,6 +297,11 @@ class Codec:
         data = msg.data
         if len(data) != info.dlc:
             return Decoded(info.name, {}, None, False, False)
+        if info.unpack is not None:
+            values, counter = info.unpack(data)
+            if info.counter_name is None:
+                return Decoded(info.name, values, None, True, True)
+            return Decoded(info.name, values, counter, info.crc_of(data) == data[info.crc_byte], True)
         values = info.msg.decode(data, decode_choices=False)
         if info.counter_name is None:
             return Decoded(info.name, values, None, True, True)

@@ -1,6 +1,16 @@
-"""One DBC message as the codec uses it: the facts about its signals, its E2E layout, the value checks.
+"""One DBC message as the codec uses it: the facts about its signals, its E2E layout, the value checks, and
+the packing of the raw values.
 
 :class:`MessageInfo` is built once per message when a :class:`~hil.canbus.codec.Codec` loads its DBC.
+
+Raw values are computed as cantools 45.1 computes them (raw = round((v - offset) / scale), Python's round,
+identity signals round(v), every other conversion through cantools' own conversion object), with cantools'
+range check (|scale| * 1e-6 tolerance, choice values exempt). For messages whose signals are all Intel
+(little-endian) integers, not multiplexed, :meth:`MessageInfo.pack` and :meth:`MessageInfo.unpack` put the raw
+values into / take them out of the frame as one little-endian integer (shift and mask): the layout comes from
+the DBC, and tests hold the bytes equal to cantools' strict encode and the values to its decode. That costs
+~1.5 us per frame where cantools' encode call costs ~2-3 us and its decode ~2 us (with the DBC checks they do
+per call). Other messages go through cantools (``pack``/``unpack`` are None for them).
 """
 
 from __future__ import annotations
@@ -19,6 +29,7 @@ __all__ = ["IDENTITY", "LINEAR", "GENERIC", "NUM_ERRORS", "SignalInfo", "Message
 #: how a signal converts: raw = round(v) / round((v - offset) / scale) / through its cantools conversion
 IDENTITY, LINEAR, GENERIC = 0, 1, 2
 NUM_ERRORS = (ValueError, OverflowError, TypeError, KeyError)
+_NUMBER = (int, float)
 
 
 def _fmt(x: float) -> str:
@@ -29,11 +40,15 @@ class SignalInfo:
     """Precomputed facts about one payload signal (the quantiser's and the range check's fast path)."""
 
     __slots__ = ("name", "kind", "scale", "offset", "lo", "hi", "minimum", "maximum", "unit", "conv",
-                 "choices", "raw_min", "raw_max")
+                 "choices", "raw_min", "raw_max", "start", "mask", "signed", "intel_int")
 
     def __init__(self, sig: Any) -> None:
         conv = sig.conversion
         self.name: str = sig.name
+        self.start: int = sig.start
+        self.mask: int = (1 << sig.length) - 1
+        self.signed: bool = sig.is_signed
+        self.intel_int: bool = sig.byte_order == "little_endian" and not conv.is_float
         self.conv = conv
         self.choices = conv.choices
         self.scale = conv.scale
@@ -100,6 +115,75 @@ class MessageInfo:
                 if not s.raw_min <= raw <= s.raw_max:
                     raise DbcError(f"{where}: signal {s.name} range {s.range_text()} does not fit its "
                                    f"raw range [{s.raw_min}, {s.raw_max}]")
+
+        self._raw_plan = tuple((x.name, x.kind, x.scale, x.offset, x.lo, x.hi, x) for x in self.sigs)
+        self._n = len(self.sigs)
+        packable = (not msg.is_multiplexed() and all(
+            sig.byte_order == "little_endian" and not sig.conversion.is_float for sig in msg.signals))
+        self.pack = self._pack if packable else None
+        self.unpack = self._unpack if packable else None
+        self.counter_start = next((c.start for c in counters), 0)
+        self._pack_plan = tuple((x.start, x.mask) for x in self.sigs)
+        self._unpack_plan = tuple((x.name, x.kind, x.scale, x.offset, x.start, x.mask,
+                                   (1 << (x.mask.bit_length() - 1)) if x.signed else 0, x.conv)
+                                  for x in self.sigs)
+
+    def raws(self, values: Mapping[str, Any]) -> list[int]:
+        """The raw value of every payload signal (DBC order) as cantools' strict encode computes it; raises
+        DbcError naming the problem where strict encode would raise. Counter/CRC keys are allowed (ignored)."""
+        out: list[int] = []
+        append = out.append
+        try:
+            for name, kind, scale, offset, lo, hi, s in self._raw_plan:
+                v = values[name]
+                if not isinstance(v, _NUMBER):  # cantools encodes only int/float (and choice names)
+                    if kind != GENERIC or not isinstance(v, str):
+                        raise TypeError
+                if kind == LINEAR:
+                    if not lo <= v <= hi:
+                        raise ValueError
+                    append(round((v - offset) / scale))
+                elif kind == IDENTITY:
+                    if not lo <= v <= hi:
+                        raise ValueError
+                    append(round(v))
+                elif isinstance(v, str):
+                    append(s.conv.choice_to_number(v))
+                else:
+                    raw = s.conv.numeric_scaled_to_raw(v)
+                    if not (s.choices and raw in s.choices) and not lo <= v <= hi:
+                        raise ValueError
+                    append(raw)
+        except NUM_ERRORS:
+            self.check_values(values)
+            raise DbcError(f"{self.name}: cannot encode {dict(values)!r}") from None
+        if len(values) != self._n:
+            self.check_values(values)  # raises for unknown keys; counter/CRC keys are allowed
+        return out
+
+    def _pack(self, raws: list[int], counter: int) -> bytearray:
+        """The frame's bytes for payload ``raws`` (from :meth:`raws`) and ``counter``, CRC byte still 0."""
+        x = counter << self.counter_start
+        for raw, (start, mask) in zip(raws, self._pack_plan):
+            x |= (raw & mask) << start
+        return bytearray(x.to_bytes(self.dlc, "little"))
+
+    def _unpack(self, data: bytes | bytearray) -> tuple[dict[str, Any], int]:
+        """(physical payload values as cantools' decode gives them without choice names, alive counter) of a
+        frame of the right length (the counter is 0 for a message without one)."""
+        x = int.from_bytes(data, "little")
+        out: dict[str, Any] = {}
+        for name, kind, scale, offset, start, mask, sign, conv in self._unpack_plan:
+            raw = (x >> start) & mask
+            if sign and raw & sign:
+                raw -= sign << 1
+            if kind == LINEAR:
+                out[name] = raw * scale + offset
+            elif kind == IDENTITY:
+                out[name] = raw
+            else:
+                out[name] = conv.raw_to_scaled(raw, False)
+        return out, (x >> self.counter_start) & 0xF
 
     def crc_of(self, data: bytes | bytearray) -> int:
         k = self.crc_byte

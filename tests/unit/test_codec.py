@@ -283,6 +283,38 @@ def test_garbage_payloads_never_raise(codec):
     assert bad > 0.95 * 300 * len(codec.message_names)
 
 
+def test_decode_equals_cantools_decode_on_any_payload(codec, db):
+    """The codec unpacks Intel integer signals itself: every value and counter as cantools' decode has them."""
+    rng = np.random.default_rng(5)
+    for name in codec.message_names:
+        msg = db.get_message_by_name(name)
+        assert codec.encoder(name).info.unpack is not None  # this DBC is all Intel integers
+        prefix = REQUIRED[name][0]
+        for _ in range(500):
+            data = rng.integers(0, 256, msg.length, dtype=np.uint8).tobytes()
+            d = codec.decode(can.Message(arbitration_id=msg.frame_id, data=data, is_extended_id=False))
+            want = msg.decode(data, decode_choices=False)
+            assert d.counter == want.pop(f"{prefix}_Counter")
+            want.pop(f"{prefix}_CRC")
+            assert d.values == want and [type(v) for v in d.values.values()] == [type(v) for v in want.values()]
+
+
+def test_motorola_messages_go_through_cantools(tmp_path):
+    """A message the codec does not pack itself (a big-endian signal) is packed and unpacked by cantools."""
+    text = DBC_TEXT.replace("SG_ Fb_Id : 46|14@1-", "SG_ Fb_Id : 55|14@0-")
+    c = Codec(write_dbc(tmp_path, text))
+    db = cantools.database.load_file(str(tmp_path / "x.dbc"), strict=True)
+    enc = c.encoder("INV_Feedback")
+    assert enc.info.pack is None and enc.info.unpack is None
+    v = {"Fb_Speed": 1234.5, "Fb_Iq": -100.25, "Fb_Id": 3.0}
+    m = enc.encode(v)
+    assert bytes(m.data) == db.encode_message("INV_Feedback", {**v, "Fb_Counter": 0, "Fb_CRC": m.data[0]},
+                                              strict=True)
+    assert m.data[0] == ref_crc(0x060, m.data)
+    d = c.decode(m)
+    assert d.crc_ok and d.counter == 0 and d.values == c.quantiser("INV_Feedback").q(v)
+
+
 # ---------------------------------------------------------------------------------------------- quantiser
 
 
