@@ -234,7 +234,8 @@ class Scenario(_Frozen):
     name: str
     description: str = ""
     duration_s: float = Field(gt=0, le=3600)
-    load: Literal["bench", "vehicle"] = "bench"
+    load: str = "bench"  # a registered load model (hil.plant.loads): bench, vehicle, ...
+    load_params: dict[str, float] = {}  # overrides of the load model's parameter group, by field name
     speed_ref: tuple[SpeedPoint, ...] = Field(min_length=1)
     load_torque: tuple[LoadPoint, ...] = ()
     grade: tuple[GradePoint, ...] = ()
@@ -251,6 +252,10 @@ class Scenario(_Frozen):
                 raise ValueError(f"{key}: events must be in time order")
             if times and times[-1] > self.duration_s:
                 raise ValueError(f"{key}: event at t={times[-1]} s is after duration_s={self.duration_s}")
+        from hil.plant.loads import load_names  # the registry lives with the physics
+
+        if self.load not in load_names():
+            raise ValueError(f"load: unknown load model {self.load!r} (known: {', '.join(load_names())})")
         if self.load == "vehicle" and self.load_torque:
             raise ValueError("load_torque is for load: bench; a vehicle load comes from the road (grade)")
         if self.load == "bench" and self.grade:

@@ -221,20 +221,23 @@ def kernel_loop(cycles: int) -> tuple[float, np.ndarray]:
     from numba import njit
 
     from hil.config import load_plant_config
+    from hil.plant.loads import U_TORQUE
     from hil.plant.system import X_W, Plant, run_cycle
 
     @njit(cache=False)
-    def loop(x, p, n, w_ref, kp, tl, imax):
+    def loop(x, machine, drive, load, inputs, n, w_ref, kp, imax):
         for _ in range(n):
             u = kp * (w_ref - x[X_W])
             u = min(max(u, -imax), imax)
-            run_cycle(x, p, u, 0.0, True, tl, 0.0)
+            run_cycle(x, machine, drive, load, u, 0.0, True, inputs)
 
     cfg = load_plant_config()
     plant = Plant(cfg, "bench")
-    loop(plant.x.copy(), plant.p, 10, W_REF, KP, TL, cfg.inverter.i_max_a)  # compile
+    plant.u[U_TORQUE] = TL
+    groups = (plant.machine, plant.drive, plant.load_params, plant.u)
+    loop(plant.x.copy(), *groups, 10, W_REF, KP, cfg.inverter.i_max_a)  # compile
     t0 = time.perf_counter()
-    loop(plant.x, plant.p, cycles, W_REF, KP, TL, cfg.inverter.i_max_a)
+    loop(plant.x, *groups, cycles, W_REF, KP, cfg.inverter.i_max_a)
     return time.perf_counter() - t0, plant.x
 
 
@@ -253,11 +256,12 @@ def c_loop(cycles: int, repeats: int, workdir: Path) -> tuple[float, float, list
     if res.returncode != 0:
         return f"gcc failed: {res.stderr.strip().splitlines()[-1] if res.stderr else res.returncode}"
     cfg = load_plant_config()
-    p = s.Plant(cfg, "bench").p
-    order = [s.P_RS, s.P_LD, s.P_LQ, s.P_FLUX, s.P_PP, s.P_J, s.P_B, s.P_VMAX, s.P_IMAX, s.P_KPD, s.P_KID,
-             s.P_KPQ, s.P_KIQ, s.P_LD0, s.P_LQ0, s.P_FLUX0, s.P_DECOUPLE, s.P_TS_CUR, s.P_H_SUB, s.P_N_CUR,
-             s.P_N_SUB]
-    args = [repr(float(p[i])) for i in order] + [repr(W_REF), repr(KP), repr(TL)]
+    plant = s.Plant(cfg, "bench")
+    m, d = plant.machine[0], plant.drive[0]
+    values = [m["rs"], m["ld"], m["lq"], m["flux"], m["pp"], m["j"], m["b"], d["vmax"], d["imax"], d["kpd"],
+              d["kid"], d["kpq"], d["kiq"], d["ld0"], d["lq0"], d["flux0"], d["decouple"], d["ts_cur"],
+              d["h_sub"], d["n_cur"], d["n_sub"]]
+    args = [repr(float(v)) for v in values] + [repr(W_REF), repr(KP), repr(TL)]
     out = subprocess.run([str(exe), str(cycles), str(repeats), *args], capture_output=True, text=True,
                          check=True, timeout=600)
     vals = [float(v) for v in out.stdout.split()]

@@ -15,7 +15,7 @@ from enum import IntEnum
 import numpy as np
 
 from hil.config import SENSOR_FAULTS, PlantConfig, Scenario
-from hil.plant.system import P_B, RPM_PER_RAD_S, X_ID, X_IQ, X_TE, X_TL, X_VLIM, X_W, Plant
+from hil.plant.system import RPM_PER_RAD_S, X_ID, X_IQ, X_TE, X_TL, X_VLIM, X_W, Plant
 from hil.scenario import Schedule
 
 RECORD_FIELDS = ("t", "speed", "speed_ref", "iq", "id", "iq_ref", "id_ref", "torque", "load_torque",
@@ -44,7 +44,7 @@ class PlantNode:
     def __init__(self, cfg: PlantConfig, scenario: Scenario, *, vcu_period_cycles: int = 10) -> None:
         self.cfg = cfg
         self.scenario = scenario
-        self.plant = Plant(cfg, scenario.load)
+        self.plant = Plant(cfg, scenario.load, scenario.load_params)
         self.schedule = Schedule.build(scenario, 1.0 / cfg.simulation.cycle_hz)
         self.vcu_period = vcu_period_cycles
         self.iq_cmd = 0.0
@@ -127,7 +127,7 @@ class PlantNode:
         # the order of RECORD_FIELDS
         self._rows[k] = (sched.t[k], speed, sched.speed_ref_rpm[k], iq, i_d,
                          self.iq_cmd if enabled else 0.0, self.id_cmd if enabled else 0.0,
-                         x[X_TE], load, load + p.p[P_B] * x[X_W], p.vehicle_speed_kmh, sched.grade_pct[k],
+                         x[X_TE], load, load + p.friction * x[X_W], p.vehicle_speed_kmh, sched.grade_pct[k],
                          float(self.state), x[X_VLIM])
         self.k = k + 1
 

@@ -1,11 +1,14 @@
-"""The plant composed: inverter + current loop + PMSM + shaft + (bench or vehicle) load.
+"""The plant composed: inverter + current loop + PMSM + shaft + a registered load model (bench, vehicle, ...).
 
 One call of :meth:`Plant.step_cycle` advances one CAN cycle (1 ms by default) under a latched current
 command: ``cycle/current_loop`` current-loop steps (10 kHz), each applying the *previous* step's voltage
 (one PWM period of delay) over ``substep/current_loop`` exact electrical substeps (20 kHz).
 
-The numeric work is one numba kernel over flat float arrays (parameters ``p``, state ``x``) whose slots are
-named by the module constants below; the Python class is a thin typed wrapper.
+The numeric work is one numba kernel, :func:`run_cycle`, over named parameter groups (one-record structured
+arrays: the true machine, the inverter and its firmware, the load model's own group; :mod:`hil.plant.params`,
+:mod:`hil.plant.loads`) and a flat state vector ``x`` whose slots are named by the module constants below.
+Other numba code (a compiled lock-step loop) can call :func:`run_cycle` directly; the Python class is a thin
+typed wrapper.
 """
 
 from __future__ import annotations
@@ -17,16 +20,11 @@ from numba import njit
 
 from hil.config import PlantConfig
 from hil.plant.current_loop import current_pi_step, pi_gains
-from hil.plant.mechanics import shaft_step
+from hil.plant.loads import NU, U_GRADE, U_TORQUE, load_model, load_step
 from hil.plant.motor import electrical_step, torque
-from hil.plant.vehicle import road_load_torque
+from hil.plant.params import DRIVE, MACHINE, record
 
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
-
-# parameter slots
-(P_RS, P_LD, P_LQ, P_FLUX, P_PP, P_J, P_B, P_VMAX, P_IMAX, P_KPD, P_KID, P_KPQ, P_KIQ, P_LD0, P_LQ0,
- P_FLUX0, P_DECOUPLE, P_TS_CUR, P_H_SUB, P_N_CUR, P_N_SUB, P_VEHICLE, P_MASS, P_CR, P_CD, P_AREA, P_RHO,
- P_G, P_RW, P_GEAR, P_ETA, P_J_REFL, NP) = range(33)
 
 # state slots
 (X_ID, X_IQ, X_W, X_VD, X_VQ, X_INTEG_D, X_INTEG_Q, X_TE, X_TL, X_VLIM, X_E_IN, X_E_CU, X_E_SHAFT,
@@ -34,21 +32,20 @@ RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 
 
 @njit(cache=True)
-def run_cycle(x: np.ndarray, p: np.ndarray, iq_ref: float, id_ref: float, enabled: bool,
-              tl_bench: float, grade_pct: float) -> None:
-    """Advance the plant state ``x`` in place by one CAN cycle."""
-    n_cur = int(p[P_N_CUR])
-    n_sub = int(p[P_N_SUB])
-    h = p[P_H_SUB]
-    rs = p[P_RS]
-    ld = p[P_LD]
-    lq = p[P_LQ]
-    flux = p[P_FLUX]
-    pp = p[P_PP]
-    j_total = p[P_J] + p[P_J_REFL]
-    b = p[P_B]
-    imax = p[P_IMAX]
-    vehicle = p[P_VEHICLE] > 0.5
+def run_cycle(x: np.ndarray, machine: np.ndarray, drive: np.ndarray, load: np.ndarray, iq_ref: float,
+              id_ref: float, enabled: bool, u: np.ndarray) -> None:
+    """Advance the plant state ``x`` in place by one CAN cycle.
+
+    ``machine``, ``drive`` and ``load`` are one-record arrays of the named parameter groups
+    (:mod:`hil.plant.params`, the load model's own dtype); ``u`` the scenario's inputs for this cycle.
+    """
+    m = machine[0]
+    d = drive[0]
+    lp = load[0]
+    n_cur = int(d.n_cur)
+    n_sub = int(d.n_sub)
+    h = d.h_sub
+    imax = d.imax
     # the inverter limits its current reference to the peak current (magnitude, d first)
     idr = min(max(id_ref, -imax), imax)
     room = math.sqrt(max(imax * imax - idr * idr, 0.0))
@@ -67,9 +64,8 @@ def run_cycle(x: np.ndarray, p: np.ndarray, iq_ref: float, id_ref: float, enable
     for _n in range(n_cur):
         if enabled:
             vd_new, vq_new, integ_d, integ_q, lim = current_pi_step(
-                idr, iqr, i_d, i_q, pp * w, integ_d, integ_q,
-                p[P_KPD], p[P_KID], p[P_KPQ], p[P_KIQ], p[P_LD0], p[P_LQ0], p[P_FLUX0],
-                p[P_DECOUPLE] > 0.5, p[P_VMAX], p[P_TS_CUR])
+                idr, iqr, i_d, i_q, m.pp * w, integ_d, integ_q, d.kpd, d.kid, d.kpq, d.kiq,
+                d.ld0, d.lq0, d.flux0, d.decouple > 0.5, d.vmax, d.ts_cur)
             if lim:
                 n_lim += 1
         else:
@@ -78,24 +74,19 @@ def run_cycle(x: np.ndarray, p: np.ndarray, iq_ref: float, id_ref: float, enable
             integ_d = 0.0
             integ_q = 0.0
         for _s in range(n_sub):
-            if vehicle:
-                tl = road_load_torque(w, grade_pct, p[P_MASS], p[P_CR], p[P_CD], p[P_AREA], p[P_RHO],
-                                      p[P_G], p[P_RW], p[P_GEAR], p[P_ETA])
-            else:
-                tl = tl_bench
             if enabled:
-                id1, iq1 = electrical_step(i_d, i_q, vd_app, vq_app, pp * w, rs, ld, lq, flux, h)
+                id1, iq1 = electrical_step(i_d, i_q, vd_app, vq_app, m.pp * w, m.rs, m.ld, m.lq, m.flux, h)
             else:
                 # gate block: with the back-EMF below Vdc no current flows
                 id1 = 0.0
                 iq1 = 0.0
-            te = 0.5 * (torque(i_d, i_q, flux, ld, lq, pp) + torque(id1, iq1, flux, ld, lq, pp))
-            w1 = shaft_step(w, te - tl, j_total, b, h)
+            te = 0.5 * (torque(i_d, i_q, m.flux, m.ld, m.lq, m.pp) + torque(id1, iq1, m.flux, m.ld, m.lq, m.pp))
+            w1, tl = load_step(lp, w, te, u, m.j, m.b, h)
             w_avg = 0.5 * (w + w1)
             x[X_E_IN] += 1.5 * h * 0.5 * (vd_app * (i_d + id1) + vq_app * (i_q + iq1))
-            x[X_E_CU] += 1.5 * rs * h * 0.5 * (i_d * i_d + i_q * i_q + id1 * id1 + iq1 * iq1)
+            x[X_E_CU] += 1.5 * m.rs * h * 0.5 * (i_d * i_d + i_q * i_q + id1 * id1 + iq1 * iq1)
             x[X_E_SHAFT] += te * w_avg * h
-            x[X_E_FRICTION] += b * w_avg * w_avg * h
+            x[X_E_FRICTION] += m.b * w_avg * w_avg * h
             x[X_E_LOAD] += tl * w_avg * h
             te_sum += te
             tl_sum += tl
@@ -117,55 +108,53 @@ def run_cycle(x: np.ndarray, p: np.ndarray, iq_ref: float, id_ref: float, enable
     x[X_T] += n_cur * n_sub * h
 
 
-class Plant:
-    """The emulated power world. ``load`` is ``"bench"`` (torque profile) or ``"vehicle"`` (road load)."""
+def machine_record(cfg: PlantConfig) -> np.ndarray:
+    m, mech = cfg.motor, cfg.mechanics
+    return record(MACHINE, rs=m.rs_ohm, ld=m.ld_h, lq=m.lq_h, flux=m.flux_wb, pp=m.pole_pairs,
+                  j=mech.inertia_kgm2, b=mech.friction_nms_per_rad)
 
-    def __init__(self, cfg: PlantConfig, load: str = "bench") -> None:
-        if load not in ("bench", "vehicle"):
-            raise ValueError(f"load must be 'bench' or 'vehicle', not {load!r}")
+
+def drive_record(cfg: PlantConfig) -> np.ndarray:
+    m, inv, cl, sim = cfg.motor, cfg.inverter, cfg.current_loop, cfg.simulation
+    kpd, kid, kpq, kiq = pi_gains(m.rs_ohm, m.ld_h, m.lq_h, cl.bandwidth_hz)
+    return record(DRIVE, vmax=inv.v_max, imax=inv.i_max_a, kpd=kpd, kid=kid, kpq=kpq, kiq=kiq,
+                  ld0=m.ld_h, lq0=m.lq_h, flux0=m.flux_wb, pp0=m.pole_pairs, rs0=m.rs_ohm,
+                  decouple=1.0 if cl.decoupling else 0.0, ts_cur=1.0 / cl.rate_hz,
+                  h_sub=1.0 / sim.substep_hz, n_cur=round(cl.rate_hz / sim.cycle_hz),
+                  n_sub=round(sim.substep_hz / cl.rate_hz), v_margin=0.0, fw=0.0)
+
+
+class Plant:
+    """The emulated power world with a registered load model (:mod:`hil.plant.loads`: bench, vehicle, ...)."""
+
+    def __init__(self, cfg: PlantConfig, load: str = "bench", load_params: dict[str, float] | None = None) -> None:
         self.cfg = cfg
         self.load = load
-        m, mech, inv, cl, sim, veh = (cfg.motor, cfg.mechanics, cfg.inverter, cfg.current_loop,
-                                      cfg.simulation, cfg.vehicle)
-        p = np.zeros(NP)
-        p[P_RS], p[P_LD], p[P_LQ], p[P_FLUX], p[P_PP] = m.rs_ohm, m.ld_h, m.lq_h, m.flux_wb, m.pole_pairs
-        p[P_J], p[P_B] = mech.inertia_kgm2, mech.friction_nms_per_rad
-        p[P_VMAX], p[P_IMAX] = inv.v_max, inv.i_max_a
-        p[P_KPD], p[P_KID], p[P_KPQ], p[P_KIQ] = pi_gains(m.rs_ohm, m.ld_h, m.lq_h, cl.bandwidth_hz)
-        p[P_LD0], p[P_LQ0], p[P_FLUX0] = m.ld_h, m.lq_h, m.flux_wb
-        p[P_DECOUPLE] = 1.0 if cl.decoupling else 0.0
-        p[P_TS_CUR] = 1.0 / cl.rate_hz
-        p[P_H_SUB] = 1.0 / sim.substep_hz
-        p[P_N_CUR] = round(cl.rate_hz / sim.cycle_hz)
-        p[P_N_SUB] = round(sim.substep_hz / cl.rate_hz)
-        p[P_VEHICLE] = 1.0 if load == "vehicle" else 0.0
-        p[P_MASS], p[P_CR], p[P_CD], p[P_AREA] = (veh.mass_kg, veh.rolling_coeff, veh.drag_coeff,
-                                                  veh.frontal_area_m2)
-        p[P_RHO], p[P_G], p[P_RW], p[P_GEAR], p[P_ETA] = (veh.air_density_kgm3, veh.gravity_ms2,
-                                                           veh.wheel_radius_m, veh.gear_ratio,
-                                                           veh.gear_efficiency)
-        p[P_J_REFL] = veh.reflected_inertia if load == "vehicle" else 0.0
-        self.p = p
+        self.load_model = load_model(load)
+        self.machine = machine_record(cfg)
+        self.drive = drive_record(cfg)
+        self.load_params = self.load_model.record(cfg, load_params)
         self.x = np.zeros(NX)
-        self.cycle_s = 1.0 / sim.cycle_hz
+        self.u = np.zeros(NU)
+        self.cycle_s = 1.0 / cfg.simulation.cycle_hz
 
     # ------------------------------------------------------------------ stepping
     def step_cycle(self, iq_ref: float, id_ref: float = 0.0, enabled: bool = True,
                    load_torque_nm: float = 0.0, grade_pct: float = 0.0) -> None:
         """Advance one cycle with the latched current command."""
-        run_cycle(self.x, self.p, iq_ref, id_ref, enabled, load_torque_nm, grade_pct)
+        u = self.u
+        u[U_TORQUE] = load_torque_nm
+        u[U_GRADE] = grade_pct
+        run_cycle(self.x, self.machine, self.drive, self.load_params, iq_ref, id_ref, enabled, u)
 
     def set_params(self, *, inertia_kgm2: float | None = None, rs_ohm: float | None = None,
                    flux_wb: float | None = None, vdc_v: float | None = None) -> None:
         """Change the true machine (the current loop keeps its nominal gains)."""
-        if inertia_kgm2 is not None:
-            self.p[P_J] = inertia_kgm2
-        if rs_ohm is not None:
-            self.p[P_RS] = rs_ohm
-        if flux_wb is not None:
-            self.p[P_FLUX] = flux_wb
+        for name, value in (("j", inertia_kgm2), ("rs", rs_ohm), ("flux", flux_wb)):
+            if value is not None:
+                self.machine[name][0] = value
         if vdc_v is not None:
-            self.p[P_VMAX] = vdc_v / math.sqrt(3.0)
+            self.drive["vmax"][0] = vdc_v / math.sqrt(3.0)
 
     # ------------------------------------------------------------------ sensing
     @property
@@ -202,20 +191,21 @@ class Plant:
     @property
     def vdc_v(self) -> float:
         """The true DC-link voltage (scenario events can sag it)."""
-        return float(self.p[P_VMAX]) * math.sqrt(3.0)
+        return float(self.drive["vmax"][0]) * math.sqrt(3.0)
 
     @property
     def vehicle_speed_kmh(self) -> float:
-        veh = self.cfg.vehicle
-        return float(self.x[X_W]) * veh.wheel_radius_m / veh.gear_ratio * 3.6
+        to_kmh = self.load_model.speed_kmh
+        return to_kmh(self.cfg, float(self.x[X_W])) if to_kmh is not None else 0.0
 
     @property
     def inertia(self) -> float:
-        return float(self.p[P_J] + self.p[P_J_REFL])
+        """Inertia at the motor shaft: the machine's plus what the load reflects (driving)."""
+        return float(self.machine["j"][0]) + self.load_model.reflected_inertia(self.cfg)
 
     @property
     def friction(self) -> float:
-        return float(self.p[P_B])
+        return float(self.machine["b"][0])
 
     def energies(self) -> dict[str, float]:
         """Integrated energies [J] since start: electrical in, copper, shaft, friction, load."""

@@ -11,7 +11,7 @@ from scipy.integrate import solve_ivp
 from hil.config import PlantConfig, load_plant_config
 from hil.plant.motor import electrical_step, torque
 from hil.plant.system import X_W, Plant
-from hil.plant.vehicle import road_force, road_load_torque
+from hil.plant.loads.vehicle import road_force
 
 CFG = load_plant_config()
 M = CFG.motor
@@ -129,7 +129,7 @@ def test_power_balance_during_acceleration() -> None:
     assert e["shaft"] == pytest.approx(ke + e["friction"] + e["load"], rel=0.01)
 
 
-def test_vehicle_road_load_matches_hand_computed_forces() -> None:
+def test_vehicle_road_force_matches_hand_computed_forces() -> None:
     v = CFG.vehicle
     speed_ms, grade = 15.0, 6.0
     alpha = math.atan(0.06)
@@ -138,24 +138,90 @@ def test_vehicle_road_load_matches_hand_computed_forces() -> None:
     got = road_force(speed_ms, grade, v.mass_kg, v.rolling_coeff, v.drag_coeff, v.frontal_area_m2,
                      v.air_density_kgm3, v.gravity_ms2)
     assert got == pytest.approx(by_hand, rel=1e-12)
-    w_motor = speed_ms * v.gear_ratio / v.wheel_radius_m
-    tl = road_load_torque(w_motor, grade, v.mass_kg, v.rolling_coeff, v.drag_coeff, v.frontal_area_m2,
-                          v.air_density_kgm3, v.gravity_ms2, v.wheel_radius_m, v.gear_ratio,
-                          v.gear_efficiency)
-    assert tl == pytest.approx(0.29 * by_hand / (7.0 * 0.95), rel=1e-12)
     # reflected inertia m Rw^2 / (G^2 eta) ~ 2.2 kg m^2
     assert v.reflected_inertia == pytest.approx(1200 * 0.29**2 / (49 * 0.95))
     assert 2.1 < v.reflected_inertia < 2.3
 
 
-def test_vehicle_coasts_down_by_road_load() -> None:
+def _ft_by_hand(rpm: float, grade_pct: float) -> float:
+    v = rpm / RPM * 0.29 / 7.0
+    alpha = math.atan(grade_pct / 100.0)
+    return (0.012 * 1200 * 9.81 * math.cos(alpha) + 0.5 * 1.2 * 0.30 * 2.1 * v * v
+            + 1200 * 9.81 * math.sin(alpha))
+
+
+def _steady_vehicle_load(rpm: float, grade_pct: float) -> float:
+    """Mean load torque at the motor over one cycle at (nearly) constant speed, gates blocked."""
+    plant = Plant(with_changes(CFG, mechanics={"inertia_kgm2": 1e9}), load="vehicle")
+    plant.x[X_W] = rpm / RPM
+    plant.step_cycle(0.0, enabled=False, grade_pct=grade_pct)
+    return plant.load_nm
+
+
+def test_gear_divides_by_eta_when_the_motor_drives_the_wheels() -> None:
+    ft = _ft_by_hand(1000.0, 6.0)
+    assert ft > 0
+    assert _steady_vehicle_load(1000.0, 6.0) == pytest.approx(0.29 * ft / (7.0 * 0.95), rel=1e-6)
+
+
+def test_gear_multiplies_by_eta_when_the_wheels_drive_the_motor() -> None:
+    # downhill at -6 % and 1000 rpm: the road pushes, the gear passes eta of it on (issue 9: -21.92 N*m)
+    ft = _ft_by_hand(1000.0, -6.0)
+    got = _steady_vehicle_load(1000.0, -6.0)
+    assert got == pytest.approx(0.29 * ft * 0.95 / 7.0, rel=1e-6)
+    assert got == pytest.approx(-21.92, abs=0.01)
+
+
+def test_vehicle_power_flow_through_the_gear_loses_in_both_directions() -> None:
+    # regenerative braking on the flat: motor torque negative, road and inertia drive the motor; the gear
+    # torque at the motor is T_w*eta/G, so the shaft decelerates with the driven-branch inertia
     plant = Plant(CFG, load="vehicle")
     plant.x[X_W] = 3000 / RPM
     w0 = plant.speed_rad_s
-    tl0 = road_load_torque(w0, 0.0, *[getattr(CFG.vehicle, k) for k in (
-        "mass_kg", "rolling_coeff", "drag_coeff", "frontal_area_m2", "air_density_kgm3", "gravity_ms2",
-        "wheel_radius_m", "gear_ratio", "gear_efficiency")])
     plant.step_cycle(0.0, enabled=False)
+    v = CFG.vehicle
+    j_driven = CFG.mechanics.inertia_kgm2 + v.mass_kg * v.wheel_radius_m**2 * v.gear_efficiency / v.gear_ratio**2
+    tl = 0.29 * _ft_by_hand(3000.0, 0.0) * 0.95 / 7.0
+    expected = (tl + CFG.mechanics.friction_nms_per_rad * w0) / j_driven
+    assert (w0 - plant.speed_rad_s) / 1e-3 == pytest.approx(expected, rel=1e-3)
+
+
+def test_bench_dyno_does_not_drive_a_tripped_machine_backwards() -> None:
+    plant = Plant(CFG)  # bench
+    plant.x[X_W] = 300 / RPM
+    speeds = []
+    for _ in range(2000):  # 2 s with the gates blocked under a 20 N*m dyno torque
+        plant.step_cycle(0.0, enabled=False, load_torque_nm=20.0)
+        speeds.append(plant.speed_rpm)
+    # it stops (J w / (TL + B w) ~ 0.16 s) and stays at zero, it is not spun backwards
+    assert speeds[300] == 0.0 and min(speeds) == 0.0 and speeds[-1] == 0.0
+    # the deceleration before standstill is the full dyno torque
+    assert speeds[49] == pytest.approx(300 - 50e-3 * RPM * (20.0 + 0.005 * 290 / RPM) / 0.1, abs=1.0)
+
+
+def test_bench_dyno_drives_reverse_when_the_scenario_asks() -> None:
+    plant = Plant(CFG, load_params={"drive_reverse": 1.0})
+    for _ in range(100):
+        plant.step_cycle(0.0, enabled=False, load_torque_nm=20.0)
+    assert plant.speed_rpm == pytest.approx(-0.1 * 20.0 / 0.1 * RPM, rel=0.01)
+
+
+def test_a_motoring_machine_pulls_away_from_a_held_standstill() -> None:
+    plant = Plant(CFG)
+    for _ in range(50):
+        plant.step_cycle(0.0, enabled=False, load_torque_nm=20.0)
+    assert plant.speed_rpm == 0.0
+    for _ in range(100):
+        plant.step_cycle(100.0, load_torque_nm=20.0)  # 87 N*m > 20 N*m
+    assert plant.speed_rpm == pytest.approx((87.0 - 20.0) / 0.1 * 0.1 * RPM, rel=0.03)
+
+
+def test_vehicle_coasts_down_by_road_load() -> None:
+    plant = Plant(CFG, load="vehicle")
+    plant.x[X_W] = 3000 / RPM
+    plant.step_cycle(0.0, enabled=False, grade_pct=10.0)  # uphill: the road brakes the car through the gear
+    w0 = 3000 / RPM
     decel = (w0 - plant.speed_rad_s) / 1e-3
+    tl0 = 0.29 * _ft_by_hand(3000.0, 10.0) / (7.0 * 0.95)
     expected = (tl0 + CFG.mechanics.friction_nms_per_rad * w0) / plant.inertia
     assert decel == pytest.approx(expected, rel=1e-3)
