@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test setup bench clean
+.PHONY: run test test-vcan setup bench clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -21,6 +21,10 @@ run: $(STAMP)
 ## The test suite; bus tests run in a private network namespace where there is no vcan0.
 test: $(STAMP)
 	tools/run-tests.sh
+
+## The bus tests on a real SocketCAN vcan0 in a QEMU guest (Debian's kernel; installs its Debian packages).
+test-vcan: $(STAMP)
+	tools/vcan-vm/test-vcan.sh
 
 bench: $(STAMP)
 	$(BIN)/python tools/bench_plant.py

@@ -78,3 +78,38 @@ def new_bus_spec() -> Callable[[], str]:
 def bus_spec(new_bus_spec: Callable[[], str]) -> str:
     """This test's own bus; fails, not skips, without ``HIL_TEST_BUS``."""
     return new_bus_spec()
+
+
+TIMEOUT_SCALE_ENV = "HIL_TEST_TIMEOUT_SCALE"
+
+
+def time_scale() -> float:
+    """How much slower than a host this session's machine is (``HIL_TEST_TIMEOUT_SCALE``, default 1).
+
+    ``make test-vcan`` sets it for the emulated guest, where Python starts 25-30x slower; it stretches
+    pytest-timeout limits and the tests' own waits for a process to come up, never a timing assertion.
+    """
+    try:
+        return max(1.0, float(os.environ.get(TIMEOUT_SCALE_ENV, "1") or 1))
+    except ValueError:
+        raise pytest.UsageError(f"{TIMEOUT_SCALE_ENV} must be a number, got "
+                                f"{os.environ[TIMEOUT_SCALE_ENV]!r}") from None
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    scale = time_scale()
+    if scale == 1.0:
+        return
+    default = float(config.getini("timeout") or 0)
+    for item in items:
+        mark = item.get_closest_marker("timeout")
+        base = float(mark.args[0] if mark and mark.args else (mark.kwargs.get("timeout", default) if mark
+                                                             else default))
+        if base > 0:
+            item.add_marker(pytest.mark.timeout(base * scale), append=False)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _bus_in_junit(record_testsuite_property: Callable[[str, object], None]) -> None:
+    """The bus this session ran on, as a property of the JUnit XML (``make test-vcan`` reads it back)."""
+    record_testsuite_property("hil_test_bus", os.environ.get(BUS_ENV, ""))

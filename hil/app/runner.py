@@ -7,6 +7,7 @@ leaves the machine); otherwise a one-line error that says what is missing.
 
 from __future__ import annotations
 
+import functools
 import json
 import random
 import signal
@@ -32,6 +33,23 @@ from hil.record.signals import load as load_signals
 from hil.record.signals import merge, save
 
 STOP_GRACE_S = 10.0
+# A fresh interpreter's `import can` on the reference host (2 vCPU, shared: median 0.13 s, 0.2 s loaded);
+# `hil run`'s limits are set for that and stretched by how much slower the measured figure is here.
+CALIBRATION_IMPORT = "import can"
+CALIBRATION_REF_S = 0.25
+WAIT_PEER_S = 15.0  # hil-plant's --wait-peer default
+
+
+@functools.cache
+def startup_slowness() -> float:
+    """How many times slower than the reference host a process starts here (>= 1), measured once per
+    process: a fresh interpreter running CALIBRATION_IMPORT (e.g. ~12x in an emulated QEMU guest)."""
+    t0 = time.monotonic()
+    try:
+        subprocess.run([sys.executable, "-c", CALIBRATION_IMPORT], capture_output=True, timeout=600, check=True)
+    except (OSError, subprocess.SubprocessError):
+        pass  # the daemons will say what is wrong; the time spent still measures this machine
+    return max(1.0, (time.monotonic() - t0) / CALIBRATION_REF_S)
 
 
 def choose_bus(spec: str) -> str:
@@ -140,7 +158,8 @@ def run(opts: RunOptions, progress: Any = None) -> dict[str, Any]:
     ctrl_cmd += list(opts.extra_ctrl_args)
     started = out / "plant.started"
     started.unlink(missing_ok=True)
-    plant_cmd += ["--started-file", str(started)]
+    slow = startup_slowness()
+    plant_cmd += ["--started-file", str(started), "--wait-peer", f"{WAIT_PEER_S * slow:.0f}"]
     plant_cmd += list(opts.extra_plant_args)
     for stale in ("plant.npz", "ctrl.npz", "plant.json", "ctrl.json", "ctrl2.npz", "ctrl2.json", "ctrl2.rrd"):
         (out / stale).unlink(missing_ok=True)
@@ -150,11 +169,12 @@ def run(opts: RunOptions, progress: Any = None) -> dict[str, Any]:
     ctrl = _start(ctrl_cmd, out / "ctrl.stderr.txt")
     plant = _start(plant_cmd, out / "plant.stderr.txt")
     restarts = 0
-    limit = 60.0 + 20.0 * opts.scenario.duration_s
+    limit = (60.0 + 20.0 * opts.scenario.duration_s) * slow
     try:
         while plant.poll() is None:
             if time.monotonic() - t0 > limit:
-                raise HilError(f"run did not finish within {limit:.0f} s; stopped both daemons")
+                raise HilError(f"run did not finish within {limit:.0f} s (start-up here measured {slow:.1f}x "
+                               f"the reference host's); stopped both daemons")
             if ctrl.poll() is not None and opts.kill_ctrl_at_s is None:
                 raise HilError(f"hil-ctrl exited early (code {ctrl.returncode}): "
                                f"{_tail(out / 'ctrl.stderr.txt', 3)}")

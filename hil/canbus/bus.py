@@ -21,6 +21,7 @@ import time
 from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import can
@@ -35,7 +36,7 @@ __all__ = ["BusSpec", "parse_bus_spec", "open_bus", "FilteredBus", "vcan_availab
 
 DEFAULT_MULTICAST_GROUP = "239.74.163.2"
 _ALLOW_ENV = "HIL_ALLOW_MULTICAST"
-
+_SYSFS_NET = Path("/sys/class/net")
 
 @dataclass(frozen=True)
 class BusSpec:
@@ -52,10 +53,8 @@ class BusSpec:
         group = f"[{self.channel}]" if ":" in str(self.channel) else self.channel
         return f"{self.interface}:{group}:{port}"
 
-
 def _known() -> str:
     return ", ".join(sorted(can.interfaces.VALID_INTERFACES))
-
 
 def _multicast_channel(spec: str, rest: str) -> tuple[str, dict[str, Any]]:
     """Split ``group[:port]`` (IPv6: ``group`` or ``[group]:port``) and check it is a multicast group."""
@@ -77,7 +76,6 @@ def _multicast_channel(spec: str, rest: str) -> tuple[str, dict[str, Any]]:
             raise ConfigError(f"--bus {spec!r}: port {port!r} must be a number 1..65534")
         kwargs["port"] = int(port)
     return group, kwargs
-
 
 def parse_bus_spec(spec: str) -> BusSpec:
     """Parse a ``--bus`` value (syntax in the module docstring). Bad specs raise one-line ConfigError."""
@@ -109,11 +107,9 @@ def parse_bus_spec(spec: str) -> BusSpec:
         raise ConfigError(f"--bus {spec!r}: socketcan needs a channel, e.g. socketcan:vcan0")
     return BusSpec(interface, channel or None)
 
-
 def _probe_af_can() -> None:
     """Open and close a raw CAN socket; raises OSError/AttributeError where SocketCAN is unavailable."""
     socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
-
 
 def socketcan_supported() -> bool:
     """True if the kernel accepts raw CAN sockets."""
@@ -122,7 +118,6 @@ def socketcan_supported() -> bool:
     except (OSError, AttributeError):
         return False
     return True
-
 
 def vcan_available(channel: str = "vcan0") -> bool:
     """True if raw CAN sockets work and ``channel`` exists in this network namespace."""
@@ -133,7 +128,6 @@ def vcan_available(channel: str = "vcan0") -> bool:
     except OSError:
         return False
     return True
-
 
 def _check_socketcan(spec: str, channel: str) -> None:
     try:
@@ -157,7 +151,17 @@ def _check_socketcan(spec: str, channel: str) -> None:
                            f"(modprobe vcan; ip link add dev {channel} type vcan; ip link set up {channel})"
                            ) from None
         raise BusError(f"{channel} does not exist (no such network interface; see `ip link`)") from None
+    if not _interface_up(channel):
+        raise BusError(f"{channel} is down: bring it up with `sudo ip link set up {channel}`"
+                       + (f" (or `sudo tools/vcan-up.sh {channel}`)" if channel.startswith("vcan") else ""))
 
+def _interface_up(channel: str) -> bool:
+    """IFF_UP of the interface (sysfs); True where that cannot be read (the bind then tells)."""
+    try:
+        flags = int((_SYSFS_NET / channel / "flags").read_text(), 16)
+    except (OSError, ValueError):
+        return True
+    return bool(flags & 0x1)
 
 class FilteredBus(can.BusABC):
     """Wraps a bus and drops the echoes of this node's own transmissions (11-bit IDs in ``own_ids``).

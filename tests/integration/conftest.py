@@ -10,11 +10,13 @@ so no process outlives its test (not even after a timeout).
 from __future__ import annotations
 
 import json
+import shutil
 import signal
 import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -38,6 +40,11 @@ class BusRun:
     @property
     def can_log(self) -> Path:
         return Path(self.result["outputs"]["can_log"])
+
+    @property
+    def candump(self) -> Path:
+        """``candump -L`` of the run (socketcan with can-utils only; see :func:`candump_capture`)."""
+        return self.out / "candump.log"
 
     @property
     def signals(self) -> dict[str, np.ndarray]:
@@ -84,11 +91,34 @@ def sim_reference(scenario) -> Callable[[str], tuple[dict[str, np.ndarray], dict
     return get
 
 
+@contextmanager
+def candump_capture(bus: str, path: Path) -> Iterator[None]:
+    """On socketcan, where can-utils is installed: ``candump -L CHANNEL > path`` around the block (the kernel's
+    view of the bus, for tests/integration/test_bus_candump.py); elsewhere nothing."""
+    if not bus.startswith("socketcan:") or shutil.which("candump") is None:
+        yield
+        return
+    with path.open("w") as f:
+        dump = subprocess.Popen(["candump", "-L", bus.partition(":")[2]], stdout=f, stderr=subprocess.DEVNULL)
+    try:
+        time.sleep(0.5)  # a C program: listening long before the daemons have imported Python
+        yield
+        time.sleep(0.5)
+    finally:
+        dump.send_signal(signal.SIGINT)
+        try:
+            dump.wait(10)
+        except subprocess.TimeoutExpired:
+            dump.kill()
+            dump.wait(5)
+
+
 def _run_pair(bus: str, scenario, controller: str, out: Path, *, lockstep: bool) -> BusRun:
     from hil.app.runner import RunOptions, run
 
-    result = run(RunOptions(scenario=scenario, controller=controller, bus=bus, lockstep=lockstep, out=out,
-                            rrd=False))
+    with candump_capture(bus, out / "candump.log"):
+        result = run(RunOptions(scenario=scenario, controller=controller, bus=bus, lockstep=lockstep, out=out,
+                                rrd=False))
     return BusRun(out, result)
 
 
