@@ -105,12 +105,7 @@ def candump_capture(bus: str, path: Path) -> Iterator[None]:
         yield
         time.sleep(0.5)
     finally:
-        dump.send_signal(signal.SIGINT)
-        try:
-            dump.wait(10)
-        except subprocess.TimeoutExpired:
-            dump.kill()
-            dump.wait(5)
+        Daemons.stop(dump, signal.SIGINT)
 
 
 def _run_pair(bus: str, scenario, controller: str, out: Path, *, lockstep: bool) -> BusRun:

@@ -85,7 +85,7 @@ def test_kernel_side_id_filters_and_foreign_own_id_frames():
             other.send(m)
         assert [(m.arbitration_id, m.is_extended_id) for m in _drain(filtered)] == [(0x102, False), (0x103, False)]
         assert [m.arbitration_id for m in _drain(node)] == [0x100, 0x102, 0x101, 0x103, 0x102]
-        assert getattr(node, "own_dropped", 0) == 0
+        assert node.own_id_foreign == 2 and node.own_dropped == 0
         node.send(_frame(0x100))  # its own frame: out on the bus, never back to itself
         assert [m.arbitration_id for m in _drain(other)] == [0x100] and node.recv(QUIET_S) is None
 
