@@ -10,6 +10,7 @@ so no process outlives its test (not even after a timeout).
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import signal
 import subprocess
@@ -28,6 +29,9 @@ REPO = Path(__file__).resolve().parents[2]
 DBC_PATH = REPO / "dbc" / "hil_ev.dbc"
 SCENARIO = "paper-load-step"
 CONTROLLERS = ("pi", "smc-sign", "smc-sat", "smc-smdo")
+# HIL_TEST_NO_TWIN=1 (make test-vcan's guest, where one in-process `hil sim` costs ~40 s): runs skip the
+# verdict's lock-step twin; the lock-step tests compare with `hil sim` themselves (test_verdict stays on the host)
+NO_TWIN = os.environ.get("HIL_TEST_NO_TWIN") == "1"
 
 
 @dataclass
@@ -113,7 +117,7 @@ def _run_pair(bus: str, scenario, controller: str, out: Path, *, lockstep: bool)
 
     with candump_capture(bus, out / "candump.log"):
         result = run(RunOptions(scenario=scenario, controller=controller, bus=bus, lockstep=lockstep, out=out,
-                                rrd=False))
+                                rrd=False, twin=not NO_TWIN))
     return BusRun(out, result)
 
 

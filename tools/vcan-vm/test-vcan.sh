@@ -35,7 +35,7 @@ HIL_TEST_BUS=socketcan:vcan0 "$PY" -m pytest -q -p no:cacheprovider --collect-on
 echo "vcan-vm: host caches warm ($(( $(date +%s) - t0 )) s)"
 
 # shellcheck disable=SC2086
-"$HERE/run-in-vm.sh" "export HIL_TEST_BUS=socketcan:vcan0 HIL_VCAN_GUEST=1 NUMBA_CPU_NAME=generic HIL_TEST_TIMEOUT_SCALE=\${HIL_TEST_TIMEOUT_SCALE:-12}
+"$HERE/run-in-vm.sh" "export HIL_TEST_BUS=socketcan:vcan0 HIL_VCAN_GUEST=1 HIL_TEST_NO_TWIN=1 NUMBA_CPU_NAME=generic HIL_TEST_TIMEOUT_SCALE=\${HIL_TEST_TIMEOUT_SCALE:-12}
 $PY -m pytest -p no:cacheprovider -ra --junitxml=$LAB/junit.xml -o junit_family=xunit2 \
   --basetemp=$LAB/pytest-tmp $(echo $TESTS) > $LAB/pytest.log 2>&1"
 rc=$?
