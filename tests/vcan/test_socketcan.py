@@ -6,7 +6,7 @@
   when Python read it;
 - kernel-side ID filters (python-can ``can_filters`` = CAN_RAW filters), and own-ID frames of a second sender;
 - a full transmit queue: ENOBUFS, which hil's Transmitter counts and reports instead of raising;
-- CAN FD on vcan0 (MTU 72), and what a classical socket / hil's classical codec make of FD frames;
+- CAN FD on vcan0 (MTU 72): python-can FD frames, hil's CAN FD profile, and classical sockets that never see them;
 - the one-line error (exit 2) when the interface is missing or down.
 """
 
@@ -135,8 +135,8 @@ def test_can_fd_frames_on_vcan0():
         assert got is not None and got.is_fd and got.bitrate_switch and bytes(got.data) == payload
         assert got.dlc == 64
         assert classic.recv(QUIET_S) is None, "a classical CAN socket received an FD frame"
-        # hil's codec is classical CAN (its FD profile has not landed): an FD frame with a DBC ID but
-        # 64 bytes is refused as a wrong length, never decoded as if it were the 8-byte message
+        # hil's classical codec: an FD frame with a DBC ID but 64 bytes is refused as a wrong length, never
+        # decoded as if it were the 8-byte message
         from hil.canbus.codec import Codec
 
         codec = Codec()
@@ -148,6 +148,31 @@ def test_can_fd_frames_on_vcan0():
         assert decoded is not None and decoded.name == "INV_Feedback" and not decoded.dlc_ok
         a.send(_frame(0x322, 7))  # classical frames reach both kinds of socket
         assert b.recv(WAIT_S).arbitration_id == 0x322 and classic.recv(WAIT_S).arbitration_id == 0x322
+
+
+def test_the_can_fd_profile_over_vcan0():
+    """hil's CAN FD profile (dbc/hil_ev_fd.dbc) through ``open_bus(fd=True)`` on both ends: FD frames with the
+    bit-rate switch, decoded with counter and CRC intact; a classical hil bus never sees them."""
+    from hil.canbus.codec import FD_DBC, Codec
+
+    codec = Codec(FD_DBC)
+    names = [n for n in ("INV_Feedback", "MCU_CurrentCmd") if n in codec.message_names]
+    assert names
+    with open_bus(CHANNEL, fd=True) as tx, open_bus(CHANNEL, fd=True) as rx, open_bus(CHANNEL) as classic:
+        sent = []
+        for name in names:
+            for _ in range(3):
+                msg = codec.encoder(name).encode(codec.initial_values(name))
+                assert msg.is_fd
+                tx.send(msg)
+                sent.append(msg)
+        got = _drain(rx)
+        assert [(m.arbitration_id, bytes(m.data), m.is_fd, m.bitrate_switch) for m in got] == \
+            [(m.arbitration_id, bytes(m.data), True, m.bitrate_switch) for m in sent]
+        decoded = [codec.decode(m) for m in got]
+        assert all(d is not None and d.crc_ok and d.dlc_ok for d in decoded)
+        assert [d.counter for d in decoded] == [0, 1, 2] * len(names)
+        assert classic.recv(QUIET_S) is None, "a classical hil bus received FD frames"
 
 
 def _plant_main_error(channel: str, capsys) -> tuple[int, list[str]]:
