@@ -1,15 +1,22 @@
-"""In-process lock-step simulation (`hil sim`): the plant and controller nodes of the daemons, the
-frames' DBC quantisation, the one-cycle command timing, and no sockets.
+"""In-process simulation (`hil sim`): the protocol nodes of the daemons exchanging real frames, no sockets.
+
+:func:`run_nodes` is the in-process transport: in cycle k the plant node's frames go to the controller node
+at node time ``k * cycle``, the controller's answers and its tick's frames go back to the plant at the same
+time, and the plant advances; exactly the order lock-step keeps over a bus (:mod:`hil.daemon.lockstep`),
+so `hil run --lockstep` equals `hil sim` bit for bit. The frames are encoded and decoded with the DBC (its
+quantisation, alive counters, CRCs), and the scenario's bus faults act on them as they do on a bus.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 
+from hil.canbus.codec import Codec, dbc_path
 from hil.config import GainSet, PlantConfig, Scenario
 from hil.control import make_controller, nominal_model
 from hil.node.ctrl import CtrlNode
@@ -25,36 +32,68 @@ def _identity(values: dict[str, float]) -> dict[str, float]:
 
 @dataclass(frozen=True)
 class Quantisers:
-    """The DBC's quantisation of the three frames that close the loop."""
+    """The DBC's quantisation of the three frames that close the loop, value by value (what a bus round trip
+    does to them: ``q(v) == decode(encode(v)).values``). For fast paths that skip the frames; the node path
+    (:func:`simulate`) encodes real frames and needs none."""
 
     feedback: Quantise = _identity
     command: Quantise = _identity
     speed_request: Quantise = _identity
+    codec: Codec | None = None  # the DBC they come from (the node path uses its frames)
 
     @classmethod
     def from_dbc(cls, dbc: str | Path | None = None) -> Quantisers:
         """From ``dbc`` (default: the run's DBC, :func:`hil.canbus.codec.dbc_path`)."""
-        from hil.canbus.codec import Codec, dbc_path
-
-        codec = Codec(dbc_path(dbc))
+        codec = default_codec(dbc_path(dbc))
         return cls(feedback=codec.quantiser("INV_Feedback").q,
                    command=codec.quantiser("MCU_CurrentCmd").q,
-                   speed_request=codec.quantiser("VCU_SpeedRequest").q)
+                   speed_request=codec.quantiser("VCU_SpeedRequest").q, codec=codec)
+
+
+@lru_cache(maxsize=4)
+def default_codec(path: Path | None = None) -> Codec:
+    """The DBC at ``path`` (default: the run's, :func:`hil.canbus.codec.dbc_path`), parsed once per process."""
+    return Codec(path if path is not None else dbc_path())
+
+
+def run_nodes(plant: PlantNode, ctrl: CtrlNode) -> None:
+    """Drive the two nodes through every cycle of the plant's scenario (the in-process transport)."""
+    cycle = plant.cycle_s
+    for k in range(plant.n_cycles):
+        t = k * cycle
+        back = []
+        for msg in plant.tick(k, t):
+            back += ctrl.on_frame(msg, t)
+        back += ctrl.tick(t)
+        plant.advance(k)
+        for msg in back:
+            plant.on_frame(msg, t)
+
+
+def make_nodes(scenario: Scenario, controller: str, gains: GainSet, plant_cfg: PlantConfig,
+               codec: Codec | None = None) -> tuple[PlantNode, CtrlNode]:
+    """The plant and controller nodes of a run with the daemons' defaults (timeouts, resync)."""
+    codec = codec if codec is not None else default_codec()
+    plant = PlantNode(plant_cfg, scenario, codec)
+    ctrl = CtrlNode(make_controller(controller, gains, nominal_model(plant_cfg)), codec,
+                    cycle_s=plant.cycle_s, faults=scenario.faults, capacity=plant.n_cycles)
+    return plant, ctrl
+
+
+def simulate_nodes(scenario: Scenario, controller: str, gains: GainSet, plant_cfg: PlantConfig, *,
+                   codec: Codec | None = None) -> tuple[dict[str, np.ndarray], PlantNode, CtrlNode]:
+    """The node path explicitly: (merged signals, plant node, controller node) after the run."""
+    plant, ctrl = make_nodes(scenario, controller, gains, plant_cfg, codec)
+    run_nodes(plant, ctrl)
+    return merge(plant.trimmed_record(), ctrl.trimmed_record()), plant, ctrl
 
 
 def simulate(scenario: Scenario, controller: str, gains: GainSet, plant_cfg: PlantConfig,
-             quantisers: Quantisers | None = None) -> dict[str, np.ndarray]:
-    """Run ``scenario`` with the named controller in lock-step; return the merged signals."""
-    q = quantisers if quantisers is not None else Quantisers.from_dbc()
-    pn = PlantNode(plant_cfg, scenario)
-    cn = CtrlNode(make_controller(controller, gains, nominal_model(plant_cfg)),
-                  capacity=pn.n_cycles)
-    q_fb, q_cmd, q_req = q.feedback, q.command, q.speed_request
-    for k in range(pn.n_cycles):
-        req = pn.speed_request(k)
-        if req is not None:
-            cn.on_speed_request(q_req(req))
-        cmd = q_cmd(cn.on_feedback(q_fb(pn.feedback()), k))
-        pn.advance(k)
-        pn.latch(cmd["CurrentCmd_IqRef"], cmd["CurrentCmd_IdRef"], bool(cmd["CurrentCmd_Enable"]))
-    return merge(pn.trimmed_record(), cn.trimmed_record())
+             quantisers: Quantisers | None = None, *, codec: Codec | None = None) -> dict[str, np.ndarray]:
+    """Run ``scenario`` with the named controller in lock-step in-process; return the merged signals.
+
+    The nodes exchange real frames of ``codec``'s DBC (default: ``quantisers``' DBC, else the run's), which
+    quantise exactly as the :class:`Quantisers` do (tested in tests/unit/test_codec.py)."""
+    if codec is None and quantisers is not None:
+        codec = quantisers.codec
+    return simulate_nodes(scenario, controller, gains, plant_cfg, codec=codec)[0]

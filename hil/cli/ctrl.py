@@ -9,7 +9,8 @@ from pathlib import Path
 
 from hil.canbus.codec import dbc_path
 from hil.cli.common import add_controller_args, add_plant_args, run_main
-from hil.daemon.common import Say, add_common_daemon_args, outputs_from_args, rt_from_args
+from hil.daemon.args import add_common_daemon_args, outputs_from_args, rt_from_args
+from hil.daemon.common import Say
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,80 +1,249 @@
-"""The controller daemon's logic without I/O: the speed request it holds, the controller, its state.
+"""The controller's protocol node (the motor control unit), pure: frames and time in, frames out.
 
-``on_feedback`` runs the speed loop once per INV_Feedback frame and returns the MCU_CurrentCmd payload.
-With no valid feedback the node goes to FAULT and commands zero current; it recovers (resetting the
-controller from the measured speed, so the restart is bumpless) when valid feedback returns.
+Every transport drives it the same way (``hil sim`` in-process, ``hil-ctrl`` in lock-step and in real
+time, ``hil replay --rerun-controller`` from a log)::
+
+    frames = node.on_frame(frame, t)   # every received frame with its arrival time: the one receive path
+    frames = node.tick(t)              # between frames: supervision and the node's own cyclic frames
+
+Reactions, all here: the E2E verdict of INV_Feedback and VCU_SpeedRequest
+(:class:`hil.canbus.codec.RxTracker`); which plant cycle a feedback belongs to (:class:`CycleTracker`); one
+speed-loop step per valid feedback, answered at once with MCU_CurrentCmd whose ``CurrentCmd_FbEcho`` is the
+feedback's counter (set here and nowhere else); FAULT with a zero command after ``fb_timeout_s`` without
+valid feedback, and the bumpless recovery on the next valid one; MCU_Status / MCU_Timing / MCU_Diag at
+their ``GenMsgCycleTime``; transmit fault injection (:mod:`hil.node.faults`).
+
+Time ``t`` is the node's clock in seconds; nothing here reads a clock. In lock-step (``lockstep=True``) the
+counter alone gives the plant cycle and no timeout is supervised (the plant's pace is not a clock).
 """
 
 from __future__ import annotations
 
-from enum import IntEnum
+from typing import Any
 
-import numpy as np
+import can
 
+from hil.canbus.codec import Codec, RxTracker
+from hil.canbus.e2e import COUNTER_MODULO, MAX_DELTA_COUNTER, E2EState
+from hil.config import FaultEvent
 from hil.control.base import SpeedController
+from hil.node.faults import TxFaults
+from hil.node.speed_loop import CTRL_RECORD_FIELDS, ControllerState, SpeedLoop
+from hil.node.tx import EventList, TxPath, WindowMax
 
-CTRL_RECORD_FIELDS = ("k", "speed_ref", "speed_meas", "iq_ref", "d_hat", "sliding", "ctrl_state")
+__all__ = ["CtrlNode", "CycleTracker", "ControllerState", "SpeedLoop", "CTRL_RECORD_FIELDS", "CTRL_MESSAGES"]
+
+CTRL_MESSAGES = ("MCU_CurrentCmd", "MCU_Status", "MCU_Timing", "MCU_Diag")
 
 
-class ControllerState(IntEnum):
-    INIT = 0
-    RUN = 1
-    FAULT = 2
+class CycleTracker:
+    """Which plant cycle k a feedback frame belongs to.
+
+    The 4-bit counter gives k modulo 16 exactly; in real time the clock says roughly how many cycles passed
+    since the previous feedback (the plant skips slots when it stalls, and sends no frame for them), so the
+    step is the value congruent to the counter delta that is nearest to the clock's count. In lock-step no
+    slot is ever skipped and the counter delta alone is exact.
+    """
+
+    def __init__(self, cycle_s: float, *, use_clock: bool) -> None:
+        self.cycle_s = cycle_s
+        self.use_clock = use_clock
+        self.k = -1
+        self.last_counter: int | None = None
+        self.last_time: float | None = None
+        self.frozen = False
+
+    def on_feedback(self, counter: int, t: float) -> int:
+        """Fold in a feedback frame with good CRC and DLC that arrived at ``t``; returns k."""
+        if self.last_counter is None:
+            self.k = 0
+        else:
+            step = (counter - self.last_counter) % COUNTER_MODULO
+            if step == 0:  # a repeated counter (stale frame): no cycle passed as far as we can tell
+                self.frozen = True
+                return self.k
+            if self.use_clock and self.last_time is not None:
+                elapsed = (t - self.last_time) / self.cycle_s
+                if self.frozen:  # the sender's counter stood still while cycles passed: the clock
+                    step = max(1, round(elapsed))
+                else:
+                    step += COUNTER_MODULO * max(0, round((elapsed - step) / COUNTER_MODULO))
+            self.frozen = False
+            self.k += step
+        self.last_counter = counter
+        self.last_time = t
+        return self.k
+
+    def t_sim(self, t: float | None = None) -> float:
+        """Scenario time: the last feedback's cycle, plus (with the clock) the time since it arrived."""
+        base = max(self.k, 0) * self.cycle_s
+        if t is not None and self.use_clock and self.last_time is not None:
+            base += max(0.0, t - self.last_time)
+        return base
 
 
 class CtrlNode:
-    def __init__(self, controller: SpeedController, *, capacity: int = 3_600_000) -> None:
-        self.controller = controller
-        self.speed_ref_rpm = 0.0
-        self.enabled = False
-        self.state = ControllerState.INIT
-        self.last_d_hat = 0.0
-        self.last_sliding = 0.0
-        self.capacity = capacity
-        self.record = {name: np.zeros(min(capacity, 4096)) for name in CTRL_RECORD_FIELDS}
-        self.n = 0
+    """One motor control unit: speed loop + receive supervision + transmit path; no sockets, no clock."""
 
-    def on_speed_request(self, values: dict[str, float]) -> None:
-        self.speed_ref_rpm = values["SpeedReq_Speed"]
-        self.enabled = bool(values.get("SpeedReq_Enable", 1))
+    def __init__(self, controller: SpeedController, codec: Codec | None = None, *, fb_timeout_s: float = 0.005,
+                 cycle_s: float = 0.001, lockstep: bool = False, faults: tuple[FaultEvent, ...] = (),
+                 capacity: int = 3_600_000) -> None:
+        self.loop = SpeedLoop(controller, capacity=capacity)
+        self.codec = codec if codec is not None else Codec()
+        self.fb_timeout_s = fb_timeout_s
+        self.cycle_s = cycle_s
+        self.lockstep = lockstep
+        self.tracker = RxTracker(self.codec, ["INV_Feedback", "VCU_SpeedRequest"],
+                                 timeouts={"INV_Feedback": fb_timeout_s}, max_delta_counter=MAX_DELTA_COUNTER)
+        self.cycles = CycleTracker(cycle_s, use_clock=not lockstep)
+        self.faults = TxFaults(faults, "ctrl")
+        self.tx = TxPath(self.codec, CTRL_MESSAGES, self.faults)
+        self.status_period_s = self.codec.cycle_time_s("MCU_Status")
+        self.diag_every = round(self.codec.cycle_time_s("MCU_Diag") / self.status_period_s)
+        self.timing = WindowMax(2)  # lateness, compute (fed by the driver, in µs)
+        self.frame_age_us = 0.0  # age of the newest feedback when handled (fed by the driver)
+        self.next_status: float | None = None
+        self.t_first = 0.0
+        self.status_phased = False
+        self.status_ticks = self.status_misses = 0
+        self.fb_frames = self.e2e_errors = 0
+        self.fault_times: list[float] = []
+        self.recoveries: list[float] = []
+        self.events = EventList()
 
-    def on_feedback(self, values: dict[str, float], k: int) -> dict[str, float]:
-        """One speed-loop step on feedback cycle k; returns the current command payload."""
-        speed = values["Fb_Speed"]
-        if self.state != ControllerState.RUN:
-            self.controller.reset(speed)
-            self.state = ControllerState.RUN
-        out = self.controller.step(self.speed_ref_rpm, speed, values["Fb_Iq"])
-        self.last_d_hat = out.d_hat_nm
-        self.last_sliding = out.sliding
-        self._record(k, speed, out.iq_ref_a, out.d_hat_nm, out.sliding)
-        return {"CurrentCmd_IqRef": out.iq_ref_a, "CurrentCmd_IdRef": out.id_ref_a,
-                "CurrentCmd_Enable": 1, "CurrentCmd_FbEcho": k % 16}
+    # ------------------------------------------------------------------------------------------ facts
+    @property
+    def state(self) -> ControllerState:
+        return self.loop.state
 
-    def on_feedback_lost(self) -> dict[str, float]:
-        """No valid feedback within the timeout: zero command and FAULT."""
-        self.state = ControllerState.FAULT
-        return {"CurrentCmd_IqRef": 0.0, "CurrentCmd_IdRef": 0.0, "CurrentCmd_Enable": 0}
+    def _event(self, t: float | None, text: str) -> None:
+        self.events.add(self.cycles.t_sim(t), text)
 
-    def _record(self, k: int, speed: float, iq_ref: float, d_hat: float, sliding: float) -> None:
-        if self.n >= len(self.record["k"]):
-            if self.n >= self.capacity:
-                return
-            new = min(self.capacity, 2 * len(self.record["k"]))
-            for name, arr in self.record.items():
-                grown = np.zeros(new)
-                grown[: len(arr)] = arr
-                self.record[name] = grown
-        r = self.record
-        i = self.n
-        r["k"][i] = k
-        r["speed_ref"][i] = self.speed_ref_rpm
-        r["speed_meas"][i] = speed
-        r["iq_ref"][i] = iq_ref
-        r["d_hat"][i] = d_hat
-        r["sliding"][i] = sliding
-        r["ctrl_state"][i] = float(self.state)
-        self.n = i + 1
+    # ------------------------------------------------------------------------------------------ receive
+    def on_frame(self, msg: can.Message, t: float) -> list[can.Message]:
+        """Every received frame goes through here (arrival time ``t``); returns the frames to send now
+        (the command answering a valid feedback). This is the controller's one receive path."""
+        decoded, state = self.tracker.on_frame(msg, t)
+        if decoded is None:
+            return []
+        if decoded.name == "VCU_SpeedRequest":
+            if state is E2EState.OK:
+                self.loop.on_speed_request(decoded.values)
+            return []
+        if decoded.name != "INV_Feedback":
+            return []
+        self.fb_frames += 1
+        if decoded.crc_ok and decoded.dlc_ok and decoded.counter is not None:
+            self.cycles.on_feedback(decoded.counter, t)
+        if state is not E2EState.OK:
+            self.e2e_errors += 1
+            return []
+        return self._answer(decoded.values, decoded.counter or 0, t)
 
-    def trimmed_record(self) -> dict[str, np.ndarray]:
-        return {name: arr[: self.n].copy() for name, arr in self.record.items()}
+    def _answer(self, values: dict[str, Any], fb_counter: int, t: float) -> list[can.Message]:
+        was_fault = self.loop.state == ControllerState.FAULT
+        cmd = self.loop.on_feedback(values, self.cycles.k)
+        t_sim = self.cycles.t_sim()
+        for text in self.faults.newly_active(t_sim):
+            self._event(None, text)
+        out = self.tx.release(t_sim)
+        self._command(out, cmd, fb_counter, t_sim)
+        self._phase_status(t)
+        if was_fault:
+            self.recoveries.append(t_sim)
+            self._event(None, "valid feedback again: RUN")
+        return out
+
+    def _command(self, out: list[can.Message], values: dict[str, Any], echo: int, t_sim: float) -> None:
+        """Append the MCU_CurrentCmd frame of ``values`` answering the feedback with counter ``echo``."""
+        msg, _ = self.tx.frame("MCU_CurrentCmd", {**values, "CurrentCmd_FbEcho": echo}, t_sim)  # FbEcho's one owner
+        if msg is not None:
+            out.append(msg)
+
+    def _phase_status(self, t: float) -> None:
+        """Keep the 10 ms frames half a cycle away from the plant's deadlines: a status tick due within the
+        next cycle is moved to half a cycle after this feedback (at this node's higher priority, a tick
+        landing on the plant's deadline would make the plant wake late)."""
+        if self.lockstep or self.status_phased or self.next_status is None:
+            return  # lock-step has no deadlines to keep away from; shift at most once per tick
+        if self.next_status - t < self.cycle_s:
+            self.next_status = t + 0.5 * self.cycle_s
+            self.status_phased = True
+
+    # ------------------------------------------------------------------------------------------ cycle
+    def next_due(self) -> float | None:
+        """Node time of the next scheduled frame (None before the first tick): a driver may sleep until it."""
+        return self.next_status
+
+    def tick(self, t: float) -> list[can.Message]:
+        """At node time ``t``: the status frames when due (missed slots skipped, never sent in a burst),
+        then the feedback timeout (FAULT, zero command, a status frame saying so)."""
+        out: list[can.Message] = []
+        if self.next_status is None:
+            self.next_status = self.t_first = t
+        if t >= self.next_status:
+            out += self._status_frames(t)
+            self.next_status += self.status_period_s
+            if self.next_status <= t:
+                missed = int((t - self.next_status) // self.status_period_s) + 1
+                self.status_misses += missed
+                self.next_status += missed * self.status_period_s
+        out += self._supervise(t)
+        return out
+
+    def _supervise(self, t: float) -> list[can.Message]:
+        if self.lockstep or self.loop.state != ControllerState.RUN:
+            return []
+        if self.tracker.status("INV_Feedback", t) is not E2EState.TIMEOUT:
+            return []
+        self.loop.on_feedback_lost()
+        self.fault_times.append(self.cycles.t_sim(t))
+        self._event(t, f"no valid feedback for {self.fb_timeout_s * 1e3:g} ms: FAULT, zero command")
+        return self._status_frames(t)
+
+    def _status_frames(self, t: float) -> list[can.Message]:
+        self.status_phased = False
+        t_sim = self.cycles.t_sim()
+        out = self.tx.release(t_sim)
+        loop = self.loop
+        if loop.state == ControllerState.FAULT:
+            self._command(out, loop.on_feedback_lost(), 0, t_sim)
+        late, comp = self.timing.take()
+        frames: list[tuple[str, dict[str, Any]]] = [
+            ("MCU_Status", {"CtrlSt_DistEst": loop.last_d_hat, "CtrlSt_Sliding": loop.last_sliding,
+                            "CtrlSt_State": int(loop.state)}),
+            ("MCU_Timing", {"CtrlTm_LatenessUs": late, "CtrlTm_ComputeUs": comp,
+                            "CtrlTm_FrameAgeUs": self.frame_age_us, "CtrlTm_Misses": self.status_misses % 256})]
+        self.status_ticks += 1
+        if self.status_ticks % self.diag_every == 0:
+            fb = self.tracker.checkers["INV_Feedback"]
+            frames.append(("MCU_Diag", {
+                "CtrlDg_E2EErrors": fb.repeated + fb.wrong_sequence + fb.error,
+                "CtrlDg_Timeouts": len(self.fault_times), "CtrlDg_UnknownFrames": self.tracker.unknown_frames,
+                "CtrlDg_Uptime": int(max(0.0, t - self.t_first))}))
+        for name, values in frames:
+            msg, _ = self.tx.frame(name, values, t_sim)
+            if msg is not None:
+                out.append(msg)
+        return out
+
+    def fault_command(self) -> list[can.Message]:
+        """FAULT now (as a feedback timeout would do) and the zero command it sends (offline re-run)."""
+        out: list[can.Message] = []
+        self._command(out, self.loop.on_feedback_lost(), 0, self.cycles.t_sim())
+        return out
+
+    # ------------------------------------------------------------------------------------------ results
+    def trimmed_record(self) -> dict[str, Any]:
+        return self.loop.trimmed_record()
+
+    def stats(self) -> dict[str, Any]:
+        """The protocol's part of the controller's stats JSON (keys read by tests and tools)."""
+        return {
+            "feedback_frames": self.fb_frames, "status_misses": self.status_misses,
+            "e2e": self.tracker.checkers["INV_Feedback"].counts(),
+            "unknown_frames": self.tracker.unknown_frames,
+            "faults_s": self.fault_times, "faults_applied": dict(self.faults.applied),
+            "recoveries_s": self.recoveries,
+            "events": self.events.to_list(),
+        }

@@ -1,136 +1,257 @@
-"""The plant daemon's logic without I/O: scenario inputs, the latched command, the inverter's state
-machine and the per-cycle record. The in-process simulation and the bus daemon both drive this class, so
-one model of time serves every transport:
+"""The plant's protocol node (inverter + rest-of-bus VCU), pure: frames and time in, frames out.
 
-    cycle k:  sample sensors at t_k -> INV_Feedback (and VCU_SpeedRequest every 10th cycle)
-              advance the physics over [t_k, t_k+1) with the command latched in cycle k-1
-              latch the command that answers feedback k (it is applied in cycle k+1)
+Every transport drives it the same way (``hil sim`` in-process, ``hil-plant`` in lock-step and in real
+time), in the style of opendbc's ``CANParser.update(nanos, frames)``::
+
+    frames = node.tick(k, t)      # supervision at node time t, then the frames due in cycle k
+    ...send frames...
+    node.advance(k)               # physics over cycle k with the latched command, record row k
+    node.on_frame(frame, t)       # every received frame, with its arrival time (the one receive path)
+
+Reactions, all here: the E2E verdict of each MCU_CurrentCmd (:class:`hil.canbus.codec.RxTracker`); stale-echo
+rejection (a command must answer the latest feedback or the one before, ``CurrentCmd_FbEcho``); the safe
+state (gates blocked, torque 0) after ``cmd_timeout_s`` without a valid command, checked at each tick so it
+is entered within the timeout plus one cycle; resume after ``resync_frames`` consecutive valid commands;
+the status, timing and diagnostics payloads; the frame schedule from each message's ``GenMsgCycleTime``
+plus a phase; transmit fault injection (:mod:`hil.node.faults`).
+
+Time ``t`` is the node's clock in seconds from the scenario start: ``k * cycle`` in-process and in lock-step,
+the monotonic clock since cycle 0's deadline in real time. Nothing here reads a clock.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
 from enum import IntEnum
+from typing import Any
 
-import numpy as np
+import can
 
-from hil.config import SENSOR_FAULTS, PlantConfig, Scenario
-from hil.plant.system import RPM_PER_RAD_S, X_ID, X_IQ, X_TE, X_TL, X_VLIM, X_W, Plant
-from hil.scenario import Schedule
+from hil.canbus.codec import Codec, RxTracker
+from hil.canbus.e2e import COUNTER_MODULO, MAX_DELTA_COUNTER, E2EState
+from hil.config import PlantConfig, Scenario
+from hil.node.faults import TxFaults
+from hil.node.plant_model import RECORD_FIELDS, InverterState, PlantModel, SensorFaults
+from hil.node.tx import EventList, FrameSchedule, TxPath, WindowMax
 
-RECORD_FIELDS = ("t", "speed", "speed_ref", "iq", "id", "iq_ref", "id_ref", "torque", "load_torque",
-                 "d_true", "vehicle_speed", "grade", "inv_state", "voltage_limited")
+__all__ = ["PlantNode", "CmdVerdict", "InverterState", "PlantModel", "RECORD_FIELDS", "SensorFaults",
+           "PLANT_MESSAGES", "MAX_COMMAND_AGE_CYCLES"]
+
+#: a command must answer the latest feedback or the one before (its FbEcho), else it is not acted on
+MAX_COMMAND_AGE_CYCLES = 1
+
+FAULT_CMD_TIMEOUT = 1 << 0
+FAULT_CMD_E2E = 1 << 1
+FAULT_VOLTAGE_LIMIT = 1 << 3
+FAULT_UNKNOWN_FRAMES = 1 << 5
+
+#: the plant's cyclic messages and their phase in cycles, in send order within a cycle (the speed request
+#: before the feedback: the controller takes the new reference into the step the feedback triggers; the
+#: 10 ms frames half-way between two speed requests)
+PLANT_MESSAGES = {"VCU_SpeedRequest": 0, "INV_Feedback": 0, "INV_Status": 5, "SIM_GroundTruth": 5,
+                  "INV_Timing": 5, "INV_Diag": 50}
 
 
-class InverterState(IntEnum):
-    INIT = 0
-    RUN = 1
-    SAFE = 2
-    FAULT = 3
+class CmdVerdict(IntEnum):
+    """What :meth:`PlantNode.on_frame` made of a frame."""
 
-
-@dataclass
-class SensorFaults:
-    """State of the plant-side speed-sensor faults (scenario events ``speed-*``)."""
-
-    speed_stuck: bool = False
-    stuck_value_rpm: float = 0.0
-    rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
+    OTHER = 0  #: not a command (tracked only)
+    REJECTED = 1  #: command failed its E2E check
+    STALE = 2  #: E2E-valid command answering older feedback: not acted on
+    RESYNC = 3  #: valid command counted towards leaving SAFE, not latched
+    LATCHED = 4  #: valid command latched (answering the previous feedback)
+    FRESH = 5  #: valid command latched, answering the latest feedback
 
 
 class PlantNode:
-    """Plant + schedule + latched command + record; no sockets, no clock."""
+    """One plant: model + receive supervision + transmit path + schedule; no sockets, no clock."""
 
-    def __init__(self, cfg: PlantConfig, scenario: Scenario, *, vcu_period_cycles: int = 10) -> None:
-        self.cfg = cfg
-        self.scenario = scenario
-        self.plant = Plant(cfg, scenario.load, scenario.load_params)
-        self.schedule = Schedule.build(scenario, 1.0 / cfg.simulation.cycle_hz)
-        self.vcu_period = vcu_period_cycles
-        self.iq_cmd = 0.0
-        self.id_cmd = 0.0
-        self.enabled = True
-        self.state = InverterState.RUN
-        self.sensor = SensorFaults()
-        self.sensor_faults = tuple(e for e in scenario.faults if e.kind in SENSOR_FAULTS)
-        n = self.schedule.n_cycles
-        # one row per cycle (written in one assignment); ``record`` holds column views of it
-        self._rows = np.zeros((n, len(RECORD_FIELDS)))
-        self.record = {name: self._rows[:, i] for i, name in enumerate(RECORD_FIELDS)}
-        self.k = 0
+    def __init__(self, cfg: PlantConfig, scenario: Scenario, codec: Codec | None = None, *,
+                 cmd_timeout_s: float = 0.005, resync_frames: int = 3) -> None:
+        self.model = PlantModel(cfg, scenario)
+        self.codec = codec if codec is not None else Codec()
+        self.cmd_timeout_s = cmd_timeout_s
+        self.resync_frames = resync_frames
+        self.cycle_s = self.model.schedule.cycle_s
+        self.tracker = RxTracker(self.codec, ["MCU_CurrentCmd"], timeouts={"MCU_CurrentCmd": cmd_timeout_s},
+                                 max_delta_counter=MAX_DELTA_COUNTER)
+        self.id_cmd = self.codec.frame_id("MCU_CurrentCmd")
+        self.faults = TxFaults(scenario.faults, "plant")
+        self.tx = TxPath(self.codec, PLANT_MESSAGES, self.faults)
+        self.frames = FrameSchedule(self.codec, PLANT_MESSAGES, self.cycle_s)
+        self.timing = WindowMax(3)  # lateness, compute, round trip (fed by the driver, in µs)
+        self.misses = 0  # deadline misses (fed by a real-time driver)
+        self.k_now = 0  # the cycle of the last tick
+        self.fb_counter = 0  # alive counter of the latest INV_Feedback (sent or swallowed)
+        self.fb_frame: can.Message | None = None  # the latest INV_Feedback frame (None: a fault kept it)
+        self.fresh = False  # a valid command answering the latest feedback arrived since the last tick
+        self.last_valid_cmd = math.inf
+        self.resync_count = 0  # consecutive valid commands while SAFE
+        self.stale_cycles = self.stale_commands = self.cmd_e2e_errors = 0
+        self.safe_entries: list[float] = []
+        self.safe_after_last_valid: list[float] = []
+        self.resumes: list[float] = []
+        self.skips: list[tuple[float, int]] = []  # (scenario time, slots) of each skip
+        self.events = EventList()
 
+    # ------------------------------------------------------------------------------------------ facts
     @property
     def n_cycles(self) -> int:
-        return self.schedule.n_cycles
+        return self.model.n_cycles
 
-    # --------------------------------------------------------------- frames out
-    def feedback(self) -> dict[str, float]:
-        """INV_Feedback payload: the sensors at t_k (with the scenario's sensor faults)."""
-        x = self.plant
-        speed = x.speed_rpm
-        if self.sensor_faults:
-            speed = self._faulty_speed(speed)
-        return {"Fb_Speed": speed, "Fb_Iq": x.i_q, "Fb_Id": x.i_d}
+    @property
+    def state(self) -> InverterState:
+        return self.model.state
 
-    def _faulty_speed(self, speed: float) -> float:
-        t = self.k * self.schedule.cycle_s
-        s = self.sensor
-        for e in self.sensor_faults:
-            active = e.t <= t < e.t + e.duration_s
-            if e.kind == "speed-stuck":
-                if active and not s.speed_stuck:
-                    s.stuck_value_rpm = speed
-                s.speed_stuck = active
-            elif active and e.kind == "speed-offset":
-                speed += e.value or 0.0
-            elif active and e.kind == "speed-noise":
-                speed += float(s.rng.normal(0.0, e.value or 0.0))
-        return s.stuck_value_rpm if s.speed_stuck else speed
+    @property
+    def k(self) -> int:
+        """Cycles advanced so far."""
+        return self.model.k
 
-    def speed_request(self, k: int) -> dict[str, float] | None:
-        """VCU_SpeedRequest payload when due at cycle k (rest-of-bus VCU), else None."""
-        if k % self.vcu_period:
-            return None
-        return {"SpeedReq_Speed": self.schedule.speed_ref_rpm[k], "SpeedReq_Enable": 1}
+    def t_sim(self, k: int) -> float:
+        return k * self.cycle_s
 
-    # --------------------------------------------------------------- command in
-    def latch(self, iq_ref: float, id_ref: float, enable: bool = True) -> None:
-        """Latch the command that will be applied over the next cycle."""
-        self.iq_cmd = iq_ref
-        self.id_cmd = id_ref
-        self.enabled = enable
+    def _event(self, t: float, text: str) -> None:
+        self.events.add(t, text)
 
-    def enter_safe_state(self) -> None:
-        """No valid command: torque to zero (gate block), flagged in INV_Status."""
-        self.state = InverterState.SAFE
-        self.iq_cmd = 0.0
-        self.id_cmd = 0.0
-        self.enabled = False
+    # ------------------------------------------------------------------------------------------ receive
+    def on_frame(self, msg: can.Message, t: float) -> CmdVerdict:
+        """Every received frame goes through here (arrival time ``t``): E2E verdict, stale echo, resync,
+        latch. This is the plant's one receive path."""
+        decoded, state = self.tracker.on_frame(msg, t)
+        if decoded is None or decoded.name != "MCU_CurrentCmd":
+            return CmdVerdict.OTHER
+        if state is not E2EState.OK:
+            self.cmd_e2e_errors += 1
+            self.resync_count = 0
+            return CmdVerdict.REJECTED
+        v = decoded.values
+        echo = int(v["CurrentCmd_FbEcho"])
+        if (self.fb_counter - echo) % COUNTER_MODULO > MAX_COMMAND_AGE_CYCLES:
+            # E2E-valid but answering old feedback (delayed, or a FAULT-mode zero command): not acted on
+            # and no proof of a live controller
+            self.stale_commands += 1
+            self.resync_count = 0
+            return CmdVerdict.STALE
+        self.last_valid_cmd = t
+        fresh = echo == self.fb_counter
+        if fresh:
+            self.fresh = True
+        model = self.model
+        if model.state == InverterState.SAFE:
+            self.resync_count += 1
+            if self.resync_count < self.resync_frames:
+                return CmdVerdict.RESYNC
+            model.resume()
+            t_sim = self.t_sim(self.k_now)
+            self.resumes.append(t_sim)
+            self._event(t_sim, f"inverter RUN again after {self.resync_count} valid commands")
+        model.latch(float(v["CurrentCmd_IqRef"]), float(v["CurrentCmd_IdRef"]), bool(v["CurrentCmd_Enable"]))
+        return CmdVerdict.FRESH if fresh else CmdVerdict.LATCHED
 
-    def resume(self) -> None:
-        self.state = InverterState.RUN
+    # ------------------------------------------------------------------------------------------ cycle
+    def tick(self, k: int, t: float) -> list[can.Message]:
+        """Start cycle ``k`` at node time ``t``: supervise, then the frames due (released delayed ones first)."""
+        self.k_now = k
+        self._supervise(k, t)
+        t_sim = self.t_sim(k)
+        for text in self.faults.newly_active(t_sim):
+            self._event(t_sim, text)
+        out = self.tx.release(t_sim)
+        self.fresh = False
+        for name in self.frames.due(k):
+            msg, counter = self.tx.frame(name, self._payload(name, k, t), t_sim)
+            if name == "INV_Feedback":
+                self.fb_counter, self.fb_frame = counter, msg
+            if msg is not None:
+                out.append(msg)
+        return out
 
-    # --------------------------------------------------------------- physics
     def advance(self, k: int) -> None:
-        """Record the state at t_k, then advance the physics over cycle k."""
-        sched = self.schedule
-        event = sched.param_events.get(k)
-        if event is not None:
-            self.plant.set_params(inertia_kgm2=event.inertia_kgm2, rs_ohm=event.rs_ohm,
-                                  flux_wb=event.flux_wb, vdc_v=event.vdc_v)
-        p = self.plant
-        x = p.x
-        enabled = self.enabled and self.state == InverterState.RUN
-        speed, iq, i_d = x[X_W] * RPM_PER_RAD_S, x[X_IQ], x[X_ID]
-        p.step_cycle(self.iq_cmd, self.id_cmd, enabled, sched.load_torque_nm[k], sched.grade_pct[k])
-        load = x[X_TL]
-        # the order of RECORD_FIELDS
-        self._rows[k] = (sched.t[k], speed, sched.speed_ref_rpm[k], iq, i_d,
-                         self.iq_cmd if enabled else 0.0, self.id_cmd if enabled else 0.0,
-                         x[X_TE], load, load + p.friction * x[X_W], p.vehicle_speed_kmh, sched.grade_pct[k],
-                         float(self.state), x[X_VLIM])
-        self.k = k + 1
+        """Physics over cycle ``k`` with the latched command; record row ``k``."""
+        self.model.advance(k)
 
-    def trimmed_record(self) -> dict[str, np.ndarray]:
-        """The record up to the last advanced cycle (a run can stop early)."""
-        return {name: arr[: self.k].copy() for name, arr in self.record.items()}
+    def skip(self, first: int, stop: int) -> None:
+        """Slots ``first..stop-1`` missed (the driver was not running): physics advances, no frames; the
+        feedback counter moves on with the cycles so a receiver sees the gap."""
+        if stop <= first:
+            return
+        if len(self.skips) < 10_000:
+            self.skips.append((self.t_sim(first), stop - first))
+        enc = self.tx.enc["INV_Feedback"]
+        for j in range(first, stop):
+            self.model.advance(j)
+            enc.next_counter = (enc.next_counter + 1) % COUNTER_MODULO
+
+    def _supervise(self, k: int, t: float) -> None:
+        """Before cycle k: count a stale command; enter the safe state on a command timeout."""
+        model = self.model
+        if k == 0:  # the timeout runs from the first cycle on
+            self.last_valid_cmd = t
+        if k > 0 and not self.fresh and model.state == InverterState.RUN:
+            self.stale_cycles += 1
+        if model.state == InverterState.RUN and t - self.last_valid_cmd > self.cmd_timeout_s:
+            model.enter_safe_state()
+            self.resync_count = 0
+            t_sim = self.t_sim(k)
+            self.safe_entries.append(t_sim)
+            self.safe_after_last_valid.append(t - self.last_valid_cmd)
+            self._event(t_sim, f"no valid command for {self.cmd_timeout_s * 1e3:g} ms: SAFE "
+                               "(gates blocked, torque 0)")
+
+    # ------------------------------------------------------------------------------------------ payloads
+    def fault_bits(self) -> int:
+        """INV_Status fault bitfield (DBC comment of InvSt_Faults)."""
+        bits = 0
+        if self.model.state == InverterState.SAFE:
+            bits |= FAULT_CMD_TIMEOUT
+        if self.cmd_e2e_errors:
+            bits |= FAULT_CMD_E2E
+        if self.model.plant.voltage_limited > 0:
+            bits |= FAULT_VOLTAGE_LIMIT
+        if self.tracker.unknown_frames:
+            bits |= FAULT_UNKNOWN_FRAMES
+        return bits
+
+    def _payload(self, name: str, k: int, t: float) -> dict[str, Any]:
+        model, p = self.model, self.model.plant
+        if name == "INV_Feedback":
+            return model.feedback()
+        if name == "VCU_SpeedRequest":
+            return model.speed_request(k)
+        if name == "INV_Status":
+            return {"InvSt_Vdc": p.vdc_v, "InvSt_State": int(model.state), "InvSt_Faults": self.fault_bits(),
+                    "InvSt_Torque": p.torque_nm}
+        if name == "SIM_GroundTruth":
+            return {"GT_LoadTorque": p.load_nm, "GT_VehicleSpeed": max(0.0, p.vehicle_speed_kmh),
+                    "GT_Grade": model.schedule.grade_pct[k]}
+        if name == "INV_Timing":
+            late, comp, rt = self.timing.take()
+            return {"InvTm_LatenessUs": late, "InvTm_ComputeUs": comp, "InvTm_FrameAgeUs": rt,
+                    "InvTm_Misses": self.misses % 256}
+        if name == "INV_Diag":
+            return {"InvDg_E2EErrors": self.cmd_e2e_errors, "InvDg_Timeouts": len(self.safe_entries),
+                    "InvDg_UnknownFrames": self.tracker.unknown_frames, "InvDg_Uptime": int(max(0.0, t))}
+        raise KeyError(name)
+
+    # ------------------------------------------------------------------------------------------ results
+    def trimmed_record(self) -> dict[str, Any]:
+        return self.model.trimmed_record()
+
+    def stats(self) -> dict[str, Any]:
+        """The protocol's part of the plant's stats JSON (keys read by tests and tools)."""
+        return {
+            "cycles": self.model.k,
+            "skipped_slots": [{"t": t, "n": n} for t, n in self.skips],
+            "stale_command_cycles": self.stale_cycles, "stale_commands_rejected": self.stale_commands,
+            "faults_applied": dict(self.faults.applied),
+            "e2e": self.tracker.checkers["MCU_CurrentCmd"].counts(),
+            "unknown_frames": self.tracker.unknown_frames,
+            "safe_state_entries_s": self.safe_entries, "resumes_s": self.resumes,
+            "safe_after_last_valid_command_s": self.safe_after_last_valid,
+            "events": self.events.to_list(),
+        }
+
+    def e2e_state(self, t: float) -> E2EState:
+        return self.tracker.status("MCU_CurrentCmd", t)
+

@@ -427,31 +427,29 @@ def test_rerun_json(capsys):
     assert d["ok"] is True and d["matched"] == 500 and d["first_divergence"] is None
 
 
-# ----------------------------------------------------------- logs from the real hil-ctrl handler, faults, losses
+# ----------------------------------------------------------- logs from the real controller node, faults, losses
 def live_log(path: Path, *, fault_before: frozenset[int] = frozenset(), drop_fb: frozenset[int] = frozenset(),
              drop_answer: frozenset[int] = frozenset(), drop_fault_cmds: bool = False,
              not_sent: frozenset[int] = frozenset()) -> Path:
-    """A plant-side log made by feeding the golden's plant frames through hil-ctrl's own frame handler
-    (CtrlDaemon._handle) and FAULT path (what _supervise does on a feedback timeout: on_feedback_lost, then
-    _send_status) on a virtual bus; the "plant" end of that bus logs what the controller sends.
+    """A plant-side log made by feeding the golden's plant frames through the controller node hil-ctrl runs
+    (CtrlNode.on_frame, at the log's times) and its feedback timeout (a tick 1 s after the last frame: FAULT,
+    a zero command and the status frames saying so); the log holds what the controller sends.
 
     fault_before: feedback numbers (0-based) before which the controller times out (FAULT command sent);
     drop_fb: feedback frames the plant logs but the controller never receives;
     drop_answer: feedback numbers whose answer never reaches the plant (not logged);
     not_sent: feedback frames that never exist (the plant skipped the slot: its counter jumps).
     """
-    from hil.daemon.common import Say
-    from hil.daemon.ctrl import CtrlDaemon, CtrlSettings
+    from hil.node.ctrl import CtrlNode
 
     codec = Codec()
-    chan = vchan()
-    daemon = CtrlDaemon(frozen_controller(), CtrlSettings(bus=chan), Say("test", quiet=True))
-    daemon._open()
-    plant = open_bus(chan)
+    node = CtrlNode(frozen_controller(), codec)
     out: list[can.Message] = []
+    offset = 0.0  # each timeout moves the controller's clock on by 1 s
 
-    def collect(drop_answer_now: bool = False) -> None:
-        while (msg := plant.recv(0.0)) is not None:
+    def collect(frames: list[can.Message], t: float, drop_answer_now: bool = False) -> None:
+        for msg in frames:
+            msg.timestamp = t
             if msg.arbitration_id == 0x050:
                 enable = codec.decode(msg).values["CurrentCmd_Enable"]
                 if (enable == 1 and drop_answer_now) or (enable == 0 and drop_fault_cmds):
@@ -460,28 +458,22 @@ def live_log(path: Path, *, fault_before: frozenset[int] = frozenset(), drop_fb:
 
     plant_side = codec.tx_ids("PLANT", "VCU")
     n_fb = 0
-    try:
-        for m in load_frames(GOLDEN):
-            if m.arbitration_id not in plant_side:
+    for m in load_frames(GOLDEN):
+        if m.arbitration_id not in plant_side:
+            continue
+        if m.arbitration_id == 0x060 and n_fb in not_sent:
+            n_fb += 1
+            continue
+        out.append(m)
+        i = None
+        if m.arbitration_id == 0x060:
+            i, n_fb = n_fb, n_fb + 1
+            if i in fault_before:
+                offset += 1.0
+                collect(node.tick(m.timestamp + offset - 1e-3), m.timestamp)
+            if i in drop_fb:
                 continue
-            if m.arbitration_id == 0x060 and n_fb in not_sent:
-                n_fb += 1
-                continue
-            out.append(m)
-            i = None
-            if m.arbitration_id == 0x060:
-                i, n_fb = n_fb, n_fb + 1
-                if i in fault_before:
-                    daemon.node.on_feedback_lost()
-                    daemon._send_status()
-                    collect()
-                if i in drop_fb:
-                    continue
-            daemon._handle(m)
-            collect(drop_answer_now=i in drop_answer)
-    finally:
-        daemon.bus.shutdown()
-        plant.shutdown()
+        collect(node.on_frame(m, m.timestamp + offset), m.timestamp, drop_answer_now=i in drop_answer)
     with CanLogWriter(path) as w:
         for m in out:
             w.write(m)

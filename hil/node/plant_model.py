@@ -1,0 +1,133 @@
+"""The plant side's model, below the protocol: scenario inputs, the latched command, the inverter's
+state and the per-cycle record. :class:`hil.node.plant.PlantNode` (the protocol node every transport drives)
+owns one and decides what gets latched; one model of time serves every transport:
+
+    cycle k:  sample sensors at t_k -> INV_Feedback (and the 10 ms frames when due)
+              advance the physics over [t_k, t_k+1) with the command latched in cycle k-1
+              latch the command that answers feedback k (it is applied in cycle k+1)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+
+from hil.config import SENSOR_FAULTS, PlantConfig, Scenario
+from hil.plant.system import RPM_PER_RAD_S, X_ID, X_IQ, X_TE, X_TL, X_VLIM, X_W, Plant
+from hil.scenario import Schedule
+
+RECORD_FIELDS = ("t", "speed", "speed_ref", "iq", "id", "iq_ref", "id_ref", "torque", "load_torque",
+                 "d_true", "vehicle_speed", "grade", "inv_state", "voltage_limited")
+
+
+class InverterState(IntEnum):
+    INIT = 0
+    RUN = 1
+    SAFE = 2
+    FAULT = 3
+
+
+@dataclass
+class SensorFaults:
+    """State of the plant-side speed-sensor faults (scenario events ``speed-*``)."""
+
+    speed_stuck: bool = False
+    stuck_value_rpm: float = 0.0
+    rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
+
+
+class PlantModel:
+    """Plant + scenario schedule + latched command + record; no sockets, no clock, no frames."""
+
+    def __init__(self, cfg: PlantConfig, scenario: Scenario) -> None:
+        self.cfg = cfg
+        self.scenario = scenario
+        self.plant = Plant(cfg, scenario.load, scenario.load_params)
+        self.schedule = Schedule.build(scenario, 1.0 / cfg.simulation.cycle_hz)
+        self.iq_cmd = 0.0
+        self.id_cmd = 0.0
+        self.enabled = True
+        self.state = InverterState.RUN
+        self.sensor = SensorFaults()
+        self.sensor_faults = tuple(e for e in scenario.faults if e.kind in SENSOR_FAULTS)
+        n = self.schedule.n_cycles
+        # one row per cycle (written in one assignment); ``record`` holds column views of it
+        self._rows = np.zeros((n, len(RECORD_FIELDS)))
+        self.record = {name: self._rows[:, i] for i, name in enumerate(RECORD_FIELDS)}
+        self.k = 0
+
+    @property
+    def n_cycles(self) -> int:
+        return self.schedule.n_cycles
+
+    # --------------------------------------------------------------- frames out
+    def feedback(self) -> dict[str, float]:
+        """INV_Feedback payload: the sensors at t_k (with the scenario's sensor faults)."""
+        x = self.plant
+        speed = x.speed_rpm
+        if self.sensor_faults:
+            speed = self._faulty_speed(speed)
+        return {"Fb_Speed": speed, "Fb_Iq": x.i_q, "Fb_Id": x.i_d}
+
+    def _faulty_speed(self, speed: float) -> float:
+        t = self.k * self.schedule.cycle_s
+        s = self.sensor
+        for e in self.sensor_faults:
+            active = e.t <= t < e.t + e.duration_s
+            if e.kind == "speed-stuck":
+                if active and not s.speed_stuck:
+                    s.stuck_value_rpm = speed
+                s.speed_stuck = active
+            elif active and e.kind == "speed-offset":
+                speed += e.value or 0.0
+            elif active and e.kind == "speed-noise":
+                speed += float(s.rng.normal(0.0, e.value or 0.0))
+        return s.stuck_value_rpm if s.speed_stuck else speed
+
+    def speed_request(self, k: int) -> dict[str, float]:
+        """VCU_SpeedRequest payload of cycle k (rest-of-bus VCU)."""
+        return {"SpeedReq_Speed": self.schedule.speed_ref_rpm[k], "SpeedReq_Enable": 1}
+
+    # --------------------------------------------------------------- command in
+    def latch(self, iq_ref: float, id_ref: float, enable: bool = True) -> None:
+        """Latch the command that will be applied over the next cycle."""
+        self.iq_cmd = iq_ref
+        self.id_cmd = id_ref
+        self.enabled = enable
+
+    def enter_safe_state(self) -> None:
+        """No valid command: torque to zero (gate block), flagged in INV_Status."""
+        self.state = InverterState.SAFE
+        self.iq_cmd = 0.0
+        self.id_cmd = 0.0
+        self.enabled = False
+
+    def resume(self) -> None:
+        self.state = InverterState.RUN
+
+    # --------------------------------------------------------------- physics
+    def advance(self, k: int) -> None:
+        """Record the state at t_k, then advance the physics over cycle k."""
+        sched = self.schedule
+        event = sched.param_events.get(k)
+        if event is not None:
+            self.plant.set_params(inertia_kgm2=event.inertia_kgm2, rs_ohm=event.rs_ohm,
+                                  flux_wb=event.flux_wb, vdc_v=event.vdc_v)
+        p = self.plant
+        x = p.x
+        enabled = self.enabled and self.state == InverterState.RUN
+        speed, iq, i_d = x[X_W] * RPM_PER_RAD_S, x[X_IQ], x[X_ID]
+        p.step_cycle(self.iq_cmd, self.id_cmd, enabled, sched.load_torque_nm[k], sched.grade_pct[k])
+        load = x[X_TL]
+        # the order of RECORD_FIELDS
+        self._rows[k] = (sched.t[k], speed, sched.speed_ref_rpm[k], iq, i_d,
+                         self.iq_cmd if enabled else 0.0, self.id_cmd if enabled else 0.0,
+                         x[X_TE], load, load + p.friction * x[X_W], p.vehicle_speed_kmh, sched.grade_pct[k],
+                         float(self.state), x[X_VLIM])
+        self.k = k + 1
+
+    def trimmed_record(self) -> dict[str, np.ndarray]:
+        """The record up to the last advanced cycle (a run can stop early)."""
+        return {name: arr[: self.k].copy() for name, arr in self.record.items()}
