@@ -1,0 +1,140 @@
+"""The controller's protocol node with a fake plant and injected time: no bus, no process, no clock.
+
+Frames are built with the DBC's encoder and judged by decoding with cantools straight from the DBC.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cantools
+import pytest
+
+from hil.canbus.codec import Codec
+from hil.config import gain_set, load_plant_config
+from hil.control import make_controller, nominal_model
+from hil.node.ctrl import ControllerState, CtrlNode
+
+ROOT = Path(__file__).resolve().parents[3]
+DB = cantools.database.load_file(str(ROOT / "dbc" / "hil_ev.dbc"), strict=True)
+CYCLE = 1e-3
+TIMEOUT = 5e-3
+IDS = {name: DB.get_message_by_name(name).frame_id for name in
+       ("MCU_CurrentCmd", "MCU_Status", "MCU_Timing", "MCU_Diag")}
+
+
+def decode(msg):
+    return DB.decode_message(msg.arbitration_id, bytes(msg.data), decode_choices=False)
+
+
+def of(frames, name):
+    return [decode(m) for m in frames if m.arbitration_id == IDS[name]]
+
+
+class FakePlant:
+    """INV_Feedback and VCU_SpeedRequest frames from the DBC's encoders."""
+
+    def __init__(self, codec: Codec) -> None:
+        self.fb = codec.encoder("INV_Feedback")
+        self.req = codec.encoder("VCU_SpeedRequest")
+
+    def feedback(self, speed: float = 900.0, **kw):
+        return self.fb.encode({"Fb_Speed": speed, "Fb_Iq": 3.0, "Fb_Id": 0.0}, **kw)
+
+    def request(self, rpm: float = 1000.0):
+        return self.req.encode({"SpeedReq_Speed": rpm, "SpeedReq_Enable": 1})
+
+
+@pytest.fixture()
+def rig():
+    codec = Codec()
+    cfg = load_plant_config()
+    _, gains = gain_set(None)
+    node = CtrlNode(make_controller("pi", gains, nominal_model(cfg)), codec, fb_timeout_s=TIMEOUT, cycle_s=CYCLE)
+    return node, FakePlant(codec)
+
+
+def run(node, plant, ks, *, feed=True, corrupt=False):
+    """Cycles ``ks`` at t = k ms: (optionally) a feedback frame, then the node's tick; returns all frames."""
+    out = []
+    for k in ks:
+        t = k * CYCLE
+        if feed:
+            out += node.on_frame(plant.feedback(corrupt_crc=corrupt), t)
+        out += node.tick(t)
+    return out
+
+
+def test_each_valid_feedback_is_answered_with_its_counter_as_echo(rig):
+    node, plant = rig
+    node.on_frame(plant.request(1000.0), 0.0)
+    answers = []
+    for k in range(40):
+        fb = plant.feedback()
+        counter = decode(fb)["Fb_Counter"]
+        cmds = of(node.on_frame(fb, k * CYCLE), "MCU_CurrentCmd")
+        assert len(cmds) == 1 and cmds[0]["CurrentCmd_FbEcho"] == counter and cmds[0]["CurrentCmd_Enable"] == 1
+        answers.append(cmds[0]["CurrentCmd_Counter"])
+        node.tick(k * CYCLE)
+    assert all((b - a) % 16 == 1 for a, b in zip(answers, answers[1:]))
+    assert node.cycles.k == 39 and node.state == ControllerState.RUN
+    # a repeated feedback counter (stale data) is not answered and does not move the cycle on
+    last = plant.feedback()
+    assert node.on_frame(last, 0.040) and node.cycles.k == 40
+    stale = plant.feedback(counter=decode(last)["Fb_Counter"])
+    assert node.on_frame(stale, 0.041) == [] and node.cycles.k == 40
+    assert node.stats()["e2e"]["repeated"] == 1
+
+
+def test_fault_on_missing_feedback_zero_command_and_recovery(rig):
+    node, plant = rig
+    run(node, plant, range(0, 50))
+    assert node.state == ControllerState.RUN
+    frames = []
+    fault_k = None
+    for k in range(50, 80):
+        frames_k = node.tick(k * CYCLE)
+        if fault_k is None and node.state == ControllerState.FAULT:
+            fault_k = k
+            status = of(frames_k, "MCU_Status")
+            assert status and status[-1]["CtrlSt_State"] == 2  # said at once
+        frames += frames_k
+    assert fault_k is not None and TIMEOUT < (fault_k - 49) * CYCLE <= TIMEOUT + CYCLE + 1e-12
+    cmds = of(frames, "MCU_CurrentCmd")
+    assert cmds and all(c["CurrentCmd_IqRef"] == 0 and c["CurrentCmd_Enable"] == 0 for c in cmds)
+    assert node.stats()["faults_s"] == [pytest.approx(fault_k * CYCLE, abs=CYCLE)]
+    # the next valid feedback: RUN again, answered at once, the recovery recorded
+    cmds = of(node.on_frame(plant.feedback(), 0.080), "MCU_CurrentCmd")
+    assert node.state == ControllerState.RUN and cmds[0]["CurrentCmd_Enable"] == 1
+    assert len(node.stats()["recoveries_s"]) == 1
+    texts = [e["text"] for e in node.stats()["events"]]
+    assert any("FAULT" in x for x in texts) and texts[-1] == "valid feedback again: RUN"
+
+
+def test_fault_on_invalid_feedback(rig):
+    node, plant = rig
+    run(node, plant, range(0, 20))
+    out = run(node, plant, range(20, 40), corrupt=True)
+    assert node.state == ControllerState.FAULT
+    assert node.e2e_errors == 20 and node.stats()["e2e"]["error"] == 20
+    assert all(c["CurrentCmd_Enable"] == 0 for c in of(out, "MCU_CurrentCmd"))
+
+
+def test_status_timing_and_diag_at_their_cycle_times(rig):
+    node, plant = rig
+    times: dict[str, list[float]] = {n: [] for n in IDS}
+    status = []
+    for k in range(250):
+        t = k * CYCLE
+        for m in node.on_frame(plant.feedback(), t) + node.tick(t):
+            name = next(n for n, i in IDS.items() if i == m.arbitration_id)
+            times[name].append(t)
+            if name == "MCU_Status":
+                status.append(decode(m))
+    for name in ("MCU_Status", "MCU_Timing", "MCU_Diag"):
+        period = DB.get_message_by_name(name).cycle_time / 1000
+        gaps = [b - a for a, b in zip(times[name], times[name][1:])]
+        assert gaps and all(g == pytest.approx(period, abs=1.01 * CYCLE) for g in gaps), (name, gaps)
+    assert len(times["MCU_CurrentCmd"]) == 250
+    assert all(s["CtrlSt_State"] == 1 for s in status[1:])
+    assert status[-1]["CtrlSt_DistEst"] == pytest.approx(node.loop.last_d_hat, abs=0.01)

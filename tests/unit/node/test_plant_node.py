@@ -1,0 +1,150 @@
+"""The plant's protocol node with a fake controller and injected time: no bus, no process, no clock.
+
+Each test drives :class:`hil.node.plant.PlantNode` as a transport does (tick, advance, on_frame) and judges
+what it sends by decoding the frames with cantools straight from the DBC.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cantools
+import pytest
+
+from hil.canbus.codec import Codec
+from hil.config import load_plant_config, load_scenario
+from hil.node.plant import CmdVerdict, InverterState, PlantNode
+
+ROOT = Path(__file__).resolve().parents[3]
+DB = cantools.database.load_file(str(ROOT / "dbc" / "hil_ev.dbc"), strict=True)
+CYCLE = 1e-3
+TIMEOUT = 5e-3
+RESYNC = 3
+CMD_ID = DB.get_message_by_name("MCU_CurrentCmd").frame_id
+FB_ID = DB.get_message_by_name("INV_Feedback").frame_id
+
+
+def decode(msg):
+    return DB.decode_message(msg.arbitration_id, bytes(msg.data), decode_choices=False)
+
+
+class FakeController:
+    """Answers each feedback with a command (a plain encoder of the DBC's MCU_CurrentCmd)."""
+
+    def __init__(self, codec: Codec, iq: float = 12.5) -> None:
+        self.enc = codec.encoder("MCU_CurrentCmd")
+        self.iq = iq
+
+    def command(self, echo: int, *, counter: int | None = None, iq: float | None = None):
+        values = {"CurrentCmd_IqRef": self.iq if iq is None else iq, "CurrentCmd_IdRef": 0.0,
+                  "CurrentCmd_Enable": 1, "CurrentCmd_FbEcho": echo}
+        return self.enc.encode(values, counter=counter)
+
+
+@pytest.fixture()
+def rig():
+    codec = Codec()
+    node = PlantNode(load_plant_config(), load_scenario("paper-load-step"), codec, cmd_timeout_s=TIMEOUT,
+                     resync_frames=RESYNC)
+    return node, FakeController(codec)
+
+
+def cycle(node: PlantNode, k: int, answer=None):
+    """One cycle at t = k ms: tick, advance, then the controller's frames (``answer(echo)`` -> frames)."""
+    t = k * CYCLE
+    sent = node.tick(k, t)
+    node.advance(k)
+    verdicts = []
+    if answer is not None:
+        for msg in answer(decode(next(m for m in sent if m.arbitration_id == FB_ID))["Fb_Counter"]):
+            verdicts.append(node.on_frame(msg, t))
+    return sent, verdicts
+
+
+def test_command_timeout_puts_the_plant_in_safe_state_within_timeout_plus_one_cycle(rig):
+    node, ctrl = rig
+    last_answer = 100
+    safe_at = None
+    status_after = []
+    for k in range(last_answer + 20):
+        sent, _ = cycle(node, k, (lambda e: [ctrl.command(e)]) if k <= last_answer else None)
+        if safe_at is None and node.state == InverterState.SAFE:
+            safe_at = k
+        status_after += [decode(m) for m in sent if m.arbitration_id == DB.get_message_by_name("INV_Status").frame_id
+                         and safe_at is not None]
+    assert safe_at is not None
+    gap = (safe_at - last_answer) * CYCLE  # from the last valid command (received in cycle last_answer)
+    assert TIMEOUT < gap <= TIMEOUT + CYCLE + 1e-12
+    assert node.stats()["safe_state_entries_s"] == [pytest.approx(safe_at * CYCLE)]
+    # INV_Status says so (state SAFE, fault bit 0) and the record shows no current commanded from then on
+    assert status_after and all(s["InvSt_State"] == 2 and int(s["InvSt_Faults"]) & 1 for s in status_after)
+    rec = node.trimmed_record()
+    assert (rec["iq_ref"][safe_at:] == 0).all() and (rec["iq_ref"][10:safe_at] == 12.5).all()
+
+
+def test_resync_after_the_configured_number_of_valid_commands(rig):
+    node, ctrl = rig
+    for k in range(20):
+        cycle(node, k, lambda e: [ctrl.command(e)] if k < 5 else [])
+    assert node.state == InverterState.SAFE
+    states = []
+    for k in range(20, 30):
+        _, verdicts = cycle(node, k, lambda e: [ctrl.command(e, iq=30.0)])
+        states.append((verdicts[0], node.state))
+    assert [v for v, _ in states[:RESYNC - 1]] == [CmdVerdict.RESYNC] * (RESYNC - 1)
+    assert states[RESYNC - 1] == (CmdVerdict.FRESH, InverterState.RUN)
+    assert node.stats()["resumes_s"] == [pytest.approx((20 + RESYNC - 1) * CYCLE)]
+    rec = node.trimmed_record()
+    # commands counted towards the resync are not acted on; the one that ends SAFE is applied next cycle
+    assert (rec["iq_ref"][20:20 + RESYNC] == 0).all() and rec["iq_ref"][20 + RESYNC] == 30.0
+
+
+def test_stale_echo_is_rejected_and_the_previous_feedback_is_accepted(rig):
+    node, ctrl = rig
+    cycle(node, 0, lambda e: [ctrl.command(e)])
+    cycle(node, 1, lambda e: [ctrl.command(e)])
+    _, v = cycle(node, 2, lambda e: [ctrl.command((e - 1) % 16, iq=20.0)])
+    assert v == [CmdVerdict.LATCHED]
+    _, v = cycle(node, 3, lambda e: [ctrl.command((e - 2) % 16, iq=40.0)])
+    assert v == [CmdVerdict.STALE]
+    cycle(node, 4, lambda e: [ctrl.command(e, iq=10.0)])
+    rec = node.trimmed_record()
+    assert rec["iq_ref"][3] == 20.0 and rec["iq_ref"][4] == 20.0  # the stale 40 A never applied
+    stats = node.stats()
+    assert stats["stale_commands_rejected"] == 1 and stats["stale_command_cycles"] == 2
+
+
+@pytest.mark.parametrize("step, e2e_key", [(0, "repeated"), (5, "wrong_sequence")])
+def test_repeated_and_skipped_command_counters_are_rejected(rig, step, e2e_key):
+    node, ctrl = rig
+    for k in range(5):
+        cycle(node, k, lambda e: [ctrl.command(e)])
+    held = (ctrl.enc.next_counter - 1) % 16
+    verdicts = []
+    for k in range(5, 8):
+        held = (held + step) % 16
+        _, v = cycle(node, k, lambda e: [ctrl.command(e, counter=held, iq=50.0)])
+        verdicts += v
+    assert verdicts == [CmdVerdict.REJECTED] * 3
+    assert node.stats()["e2e"][e2e_key] == 3
+    assert (node.trimmed_record()["iq_ref"][6:8] == 12.5).all()  # the last valid command stays latched
+
+
+def test_frame_schedule_and_status_payloads(rig):
+    node, ctrl = rig
+    seen: dict[str, list[int]] = {}
+    diag = []
+    for k in range(210):
+        sent, _ = cycle(node, k, lambda e: [ctrl.command(e)])
+        for m in sent:
+            name = DB.get_message_by_frame_id(m.arbitration_id).name
+            seen.setdefault(name, []).append(k)
+            if name == "INV_Diag":
+                diag.append(decode(m))
+    for name, ks in seen.items():
+        period = round(DB.get_message_by_name(name).cycle_time / 1000 / CYCLE)
+        assert all(b - a == period for a, b in zip(ks, ks[1:])), name
+    assert seen["INV_Feedback"][0] == 0 and seen["VCU_SpeedRequest"][0] == 0
+    assert seen["INV_Status"][0] == 5 and seen["INV_Timing"][0] == 5 and seen["INV_Diag"][0] == 50
+    assert diag[-1]["InvDg_E2EErrors"] == 0 and diag[-1]["InvDg_Timeouts"] == 0
+    assert node.stats()["e2e"]["ok"] == 210
