@@ -88,6 +88,17 @@ def simulate_nodes(scenario: Scenario, controller: str, gains: GainSet, plant_cf
     return merge(plant.trimmed_record(), ctrl.trimmed_record()), plant, ctrl
 
 
+def reactions(plant: PlantNode, ctrl: CtrlNode) -> dict[str, list[int]]:
+    """The protocol's reactions of a run, as cycles: plant SAFE entries and resumes, controller FAULT entries
+    and recoveries (empty when there were none)."""
+    cycle = plant.cycle_s
+    lists = {"plant_safe": plant.safe_entries, "plant_resumed": plant.resumes,
+             "ctrl_fault": ctrl.fault_times, "ctrl_recovered": ctrl.recoveries}
+    if not any(lists.values()):
+        return {}
+    return {f"{key}_cycles": [round(t / cycle) for t in times] for key, times in lists.items()}
+
+
 def simulate(scenario: Scenario, controller: str, gains: GainSet, plant_cfg: PlantConfig,
              quantisers: Quantisers | None = None, *, codec: Codec | None = None) -> dict[str, np.ndarray]:
     """Run ``scenario`` with the named controller in lock-step in-process; return the merged signals.

@@ -17,18 +17,19 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     from hil.errors import ConfigError
     from hil.analysis.metrics import compute_metrics
     from hil.record.signals import save
-    from hil.app.sim import simulate
+    from hil.app.sim import reactions, simulate_nodes
 
     if args.controller not in CONTROLLERS:
         raise ConfigError(f"unknown controller {args.controller!r} (known: {', '.join(CONTROLLERS)})")
     scenario = load_scenario(args.scenario)
     plant_cfg = load_plant_config(Path(args.config) if args.config else None)
     gains_name, gains = gain_set(args.gains, Path(args.gains_file) if args.gains_file else None)
-    from hil.app.sim import Quantisers
+    from hil.app.sim import default_codec
     from hil.canbus.codec import dbc_path
 
-    signals = simulate(scenario, args.controller, gains, plant_cfg,
-                       Quantisers.from_dbc(dbc_path(args.dbc, args.fd)))
+    signals, plant, ctrl = simulate_nodes(scenario, args.controller, gains, plant_cfg,
+                                          codec=default_codec(dbc_path(args.dbc, args.fd)))
+    react = reactions(plant, ctrl)
     metrics = compute_metrics(signals, scenario, has_observer=has_observer(args.controller))
     if args.out:
         out = Path(args.out)
@@ -36,10 +37,12 @@ def _cmd_sim(args: argparse.Namespace) -> int:
              gains=gains_name)
     if args.json:
         print_json({"scenario": scenario.name, "controller": args.controller, "gains": gains_name,
-                    "metrics": metrics})
+                    "metrics": metrics, **({"reactions": react} if react else {})})
     else:
         print(f"{scenario.name} / {args.controller} (gains: {gains_name}), in-process lock-step")
         print(format_metrics(metrics))
+        for key, cycles in react.items():
+            print(f"  {key.replace('_', ' '):24} {', '.join(map(str, cycles)) or '-'}")
         if args.out:
             print(f"signals: {Path(args.out) / 'signals.npz'}")
     return EXIT_OK

@@ -81,7 +81,7 @@ class CtrlDaemon(DaemonBase):
         if self.rec is not None:
             m = self.timing_peaks.update((late, compute))
             verdict = node.tracker.checkers["INV_Feedback"].last_state
-            self.rec.log(node.cycles.t_sim(), (
+            self.rec.log(max(node.cycles.k, 0) * node.cycle_s, (
                 node.loop.last_d_hat, node.loop.last_sliding, m[0], m[1], 0.0, m[0],
                 float(node.status_misses), float(verdict or 0), float(node.e2e_errors)))
 

@@ -53,8 +53,11 @@ class CycleTracker:
         self.last_time: float | None = None
         self.frozen = False
 
-    def on_feedback(self, counter: int, t: float) -> int:
-        """Fold in a feedback frame with good CRC and DLC that arrived at ``t``; returns k."""
+    def on_feedback(self, counter: int, t: float, *, in_sequence: bool = True) -> int:
+        """Fold in a feedback frame with good CRC and DLC that arrived at ``t``; returns k.
+
+        ``in_sequence`` False (the E2E check found the counter out of sequence): the counter cannot be
+        trusted and the clock alone counts the cycles."""
         if self.last_counter is None:
             self.k = 0
         else:
@@ -64,7 +67,7 @@ class CycleTracker:
                 return self.k
             if self.use_clock and self.last_time is not None:
                 elapsed = (t - self.last_time) / self.cycle_s
-                if self.frozen:  # the sender's counter stood still while cycles passed: the clock
+                if self.frozen or not in_sequence:  # the sender's counter stood still or jumped: the clock
                     step = max(1, round(elapsed))
                 else:
                     step += COUNTER_MODULO * max(0, round((elapsed - step) / COUNTER_MODULO))
@@ -73,13 +76,6 @@ class CycleTracker:
         self.last_counter = counter
         self.last_time = t
         return self.k
-
-    def t_sim(self, t: float | None = None) -> float:
-        """Scenario time: the last feedback's cycle, plus (with the clock) the time since it arrived."""
-        base = max(self.k, 0) * self.cycle_s
-        if t is not None and self.use_clock and self.last_time is not None:
-            base += max(0.0, t - self.last_time)
-        return base
 
 
 class CtrlNode:
@@ -103,7 +99,9 @@ class CtrlNode:
         self.timing = WindowMax(2)  # lateness, compute (fed by the driver, in µs)
         self.frame_age_us = 0.0  # age of the newest feedback when handled (fed by the driver)
         self.next_status: float | None = None
-        self.t_first = 0.0
+        self.t_first = 0.0  # the first tick
+        self.t_origin: float | None = None  # the first feedback: scenario time 0
+        self.t_last = 0.0  # the last frame or tick
         self.status_phased = False
         self.status_ticks = self.status_misses = 0
         self.fb_frames = self.e2e_errors = 0
@@ -116,8 +114,13 @@ class CtrlNode:
     def state(self) -> ControllerState:
         return self.loop.state
 
-    def _event(self, t: float | None, text: str) -> None:
-        self.events.add(self.cycles.t_sim(t), text)
+    def scenario_time(self, t: float) -> float:
+        """Node time ``t`` on the scenario's clock: since the first feedback (the plant's cycle 0 when this
+        node was there from the start). Every event, fault window and delay of this node uses it."""
+        return t - self.t_origin if self.t_origin is not None else 0.0
+
+    def _event(self, t: float, text: str) -> None:
+        self.events.add(self.scenario_time(t), text)
 
     # ------------------------------------------------------------------------------------------ receive
     def on_frame(self, msg: can.Message, t: float) -> list[can.Message]:
@@ -133,8 +136,11 @@ class CtrlNode:
         if decoded.name != "INV_Feedback":
             return []
         self.fb_frames += 1
+        if self.t_origin is None:
+            self.t_origin = t
+        self.t_last = t
         if decoded.crc_ok and decoded.dlc_ok and decoded.counter is not None:
-            self.cycles.on_feedback(decoded.counter, t)
+            self.cycles.on_feedback(decoded.counter, t, in_sequence=state is not E2EState.WRONG_SEQUENCE)
         if state is not E2EState.OK:
             self.e2e_errors += 1
             return []
@@ -143,15 +149,15 @@ class CtrlNode:
     def _answer(self, values: dict[str, Any], fb_counter: int, t: float) -> list[can.Message]:
         was_fault = self.loop.state == ControllerState.FAULT
         cmd = self.loop.on_feedback(values, self.cycles.k)
-        t_sim = self.cycles.t_sim()
+        t_sim = self.scenario_time(t)
         for text in self.faults.newly_active(t_sim):
-            self._event(None, text)
+            self._event(t, text)
         out = self.tx.release(t_sim)
         self._command(out, cmd, fb_counter, t_sim)
         self._phase_status(t)
         if was_fault:
             self.recoveries.append(t_sim)
-            self._event(None, "valid feedback again: RUN")
+            self._event(t, "valid feedback again: RUN")
         return out
 
     def _command(self, out: list[can.Message], values: dict[str, Any], echo: int, t_sim: float) -> None:
@@ -197,13 +203,13 @@ class CtrlNode:
         if self.tracker.status("INV_Feedback", t) is not E2EState.TIMEOUT:
             return []
         self.loop.on_feedback_lost()
-        self.fault_times.append(self.cycles.t_sim(t))
+        self.fault_times.append(self.scenario_time(t))
         self._event(t, f"no valid feedback for {self.fb_timeout_s * 1e3:g} ms: FAULT, zero command")
         return self._status_frames(t)
 
     def _status_frames(self, t: float) -> list[can.Message]:
         self.status_phased = False
-        t_sim = self.cycles.t_sim()
+        t_sim = self.scenario_time(t)
         out = self.tx.release(t_sim)
         loop = self.loop
         if loop.state == ControllerState.FAULT:
@@ -230,7 +236,7 @@ class CtrlNode:
     def fault_command(self) -> list[can.Message]:
         """FAULT now (as a feedback timeout would do) and the zero command it sends (offline re-run)."""
         out: list[can.Message] = []
-        self._command(out, self.loop.on_feedback_lost(), 0, self.cycles.t_sim())
+        self._command(out, self.loop.on_feedback_lost(), 0, self.scenario_time(self.t_last))
         return out
 
     # ------------------------------------------------------------------------------------------ results
