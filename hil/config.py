@@ -25,8 +25,21 @@ DEFAULT_GAINS_CONFIG = CONFIG_DIR / "controllers.yaml"
 M = TypeVar("M", bound=BaseModel)
 
 
-class _Frozen(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
+#: the CAN cycle the DBC's fast frames run at (GenMsgCycleTime 1 ms): every schedule is built on it
+CAN_CYCLE_HZ = 1000.0
+#: the fastest physics substep the numba kernel is meant for (a 2 GHz substep would simulate for days)
+MAX_SUBSTEP_HZ = 1_000_000.0
+
+
+class StrictModel(BaseModel):
+    """The base of every configuration model: immutable, no unknown keys, and no ``.inf``/``.nan`` anywhere
+    (pydantic's own ``allow_inf_nan`` switch: a physical quantity, gain or duration is a finite number).
+    Models elsewhere (controller gains next to their controllers) derive from this too."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+
+_Frozen = StrictModel
 
 
 # --------------------------------------------------------------------------------------------- plant
@@ -65,17 +78,20 @@ class InverterParams(_Frozen):
 
 
 class CurrentLoopParams(_Frozen):
-    rate_hz: float = Field(10000.0, gt=0)
+    rate_hz: float = Field(10000.0, gt=0, le=MAX_SUBSTEP_HZ)
     bandwidth_hz: float = Field(500.0, gt=0)
     decoupling: bool = True
 
 
 class SimulationParams(_Frozen):
-    substep_hz: float = Field(20000.0, gt=0)
-    cycle_hz: float = Field(1000.0, gt=0)
+    substep_hz: float = Field(20000.0, gt=0, le=MAX_SUBSTEP_HZ)
+    cycle_hz: float = Field(CAN_CYCLE_HZ, gt=0)
 
     @model_validator(mode="after")
     def _integer_ratio(self) -> SimulationParams:
+        if self.cycle_hz != CAN_CYCLE_HZ:
+            raise ValueError(f"cycle_hz must be {CAN_CYCLE_HZ:g}: the DBC's fast frames (INV_Feedback, "
+                             f"MCU_CurrentCmd) run every {1e3 / CAN_CYCLE_HZ:g} ms and every schedule is built on it")
         ratio = self.substep_hz / self.cycle_hz
         if abs(ratio - round(ratio)) > 1e-9:
             raise ValueError("substep_hz must be an integer multiple of cycle_hz")
@@ -212,7 +228,7 @@ class FaultEvent(_Frozen):
     t: float = Field(ge=0)
     kind: Literal["drop", "delay", "corrupt-crc", "corrupt-payload", "repeat-counter", "skip-counter",
                   "silence", "speed-offset", "speed-noise", "speed-stuck"]
-    duration_s: float = Field(gt=0, le=3600)
+    duration_s: float = Field(ge=1.0 / CAN_CYCLE_HZ, le=3600)  # at least one CAN cycle
     node: Literal["plant", "ctrl"] = "plant"
     message: str | None = None
     value: float | None = None  # drop: probability (default 1); delay: ms; offset/noise: rpm
@@ -233,7 +249,7 @@ class FaultEvent(_Frozen):
 class Scenario(_Frozen):
     name: str
     description: str = ""
-    duration_s: float = Field(gt=0, le=3600)
+    duration_s: float = Field(ge=1.0 / CAN_CYCLE_HZ, le=3600)  # at least one CAN cycle
     load: str = "bench"  # a registered load model (hil.plant.loads): bench, vehicle, ...
     load_params: dict[str, float] = {}  # overrides of the load model's parameter group, by field name
     speed_ref: tuple[SpeedPoint, ...] = Field(min_length=1)
@@ -288,10 +304,15 @@ def read_yaml(path: Path) -> Any:
         text = Path(path).read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ConfigError(f"{_display(Path(path))}: no such file") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{_display(Path(path))}: not UTF-8 text (byte {exc.start}: "
+                          f"{exc.object[exc.start:exc.start + 1]!r}); save it as UTF-8") from None
     except OSError as exc:
         raise ConfigError(f"{_display(Path(path))}: cannot read: {exc.strerror}") from None
     try:
         return yaml.safe_load(text)
+    except RecursionError:
+        raise ConfigError(f"{_display(Path(path))}: invalid YAML: nested too deeply") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" line {mark.line + 1}" if mark is not None else ""
@@ -308,10 +329,16 @@ def load_yaml_model(path: Path, model: type[M], *, overrides: dict[str, Any] | N
         raise ConfigError(f"{_display(Path(path))}: expected a mapping at the top level, got {type(data).__name__}")
     if overrides:
         data = {**data, **overrides}
+    return _validate(Path(path), model, data)
+
+
+def _validate(path: Path, model: type[M], data: Any) -> M:
     try:
         return model.model_validate(data)
     except ValidationError as exc:
-        raise ConfigError(_format_validation_error(Path(path), exc)) from None
+        raise ConfigError(_format_validation_error(path, exc)) from None
+    except RecursionError:
+        raise ConfigError(f"{_display(path)}: nested too deeply") from None
 
 
 def load_plant_config(path: Path | None = None) -> PlantConfig:
@@ -349,7 +376,32 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     data = read_yaml(path)
     if isinstance(data, dict):
         data.setdefault("name", path.stem)
-    try:
-        return Scenario.model_validate(data)
-    except ValidationError as exc:
-        raise ConfigError(_format_validation_error(path, exc)) from None
+    scenario = _validate(path, Scenario, data)
+    _check_fault_messages(path, scenario)
+    return scenario
+
+
+#: the DBC nodes whose frames each rig process sends (the plant also plays the rest-of-bus VCU)
+NODE_SENDERS = {"plant": ("PLANT", "VCU"), "ctrl": ("CTRL",)}
+
+
+def _check_fault_messages(path: Path, scenario: Scenario) -> None:
+    """A fault on ``message`` must name a frame its ``node`` sends (per the DBC), else it would never act."""
+    targeted = [(i, f) for i, f in enumerate(scenario.faults) if f.message is not None]
+    if not targeted:
+        return
+    import cantools
+
+    db = cantools.database.load_file(str(REPO_ROOT / "dbc" / "hil_ev.dbc"))
+    senders = {m.name: set(m.senders) for m in db.messages}
+    for i, fault in targeted:
+        where = f"{_display(path)}: faults.{i}.message"
+        if fault.kind in SENSOR_FAULTS:
+            raise ConfigError(f"{where}: {fault.kind} is a sensor fault; message is only for bus faults")
+        if fault.message not in senders:
+            raise ConfigError(f"{where}: {fault.message!r} is not a message of the DBC "
+                              f"(known: {', '.join(sorted(senders))})")
+        own = sorted(n for n, s in senders.items() if s & set(NODE_SENDERS[fault.node]))
+        if fault.message not in own:
+            raise ConfigError(f"{where}: {fault.node} does not send {fault.message} "
+                              f"(it sends: {', '.join(own)})")

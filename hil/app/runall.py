@@ -5,12 +5,12 @@ comparison report (paper-style vs fair tuning). Writes ``OUT/report.md`` and ``O
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from hil.record.outputs import atomic_json
 from hil.config import gain_set, load_plant_config, load_scenario, scenario_names
 from hil.control import CONTROLLERS, has_observer
 from hil.analysis.metrics import METRIC_KEYS, compute_metrics
@@ -65,7 +65,7 @@ def run_all(out: Path, *, controllers: Sequence[str] = CONTROLLERS, bus: str = "
             res["sim_metrics"] = res.get("twin_metrics") or compute_metrics(
                 simulate(scenario, ctrl, gains, plant_cfg), scenario, has_observer=has_observer(ctrl))
             results.append(res)
-    (out / "results.json").write_text(json.dumps(results, indent=2))
+    atomic_json(out / "results.json", results)
     report = out / "report.md"
     report.write_text(_markdown(results, bus, lockstep, gains_name, time.monotonic() - t0))
     if offline_report:

@@ -30,6 +30,7 @@ from hil.errors import BusError, HilError
 from hil.analysis.metrics import compute_metrics
 from hil.control import has_observer
 from hil.record.signals import load as load_signals
+from hil.record.outputs import atomic_json
 from hil.record.signals import merge, save
 
 STOP_GRACE_S = 10.0
@@ -74,6 +75,7 @@ class RunOptions:
     scenario: Scenario
     controller: str
     gains: str | None = None
+    gains_file: Path | None = None  # gain sets YAML (default: config/controllers.yaml)
     bus: str = "auto"
     lockstep: bool = False
     out: Path = Path("out/run")
@@ -148,6 +150,8 @@ def run(opts: RunOptions, progress: Any = None) -> dict[str, Any]:
         "--signals", str(out / "ctrl.npz"), "--stats", str(out / "ctrl.json")]
     if opts.gains:
         ctrl_cmd += ["--gains", opts.gains]
+    if opts.gains_file is not None:
+        ctrl_cmd += ["--gains-file", str(opts.gains_file)]
     plant_cmd = _daemon_cmd("hil.cli.plant") + common + [
         "--scenario", scenario_arg,
         "--signals", str(out / "plant.npz"), "--stats", str(out / "plant.json"),
@@ -201,7 +205,7 @@ def run(opts: RunOptions, progress: Any = None) -> dict[str, Any]:
     ctrl_path = out / "ctrl.npz"
     ctrl_rec = load_signals(ctrl_path) if ctrl_path.exists() else {"k": np.zeros(0)}
     signals = merge(plant_rec, ctrl_rec)
-    gains_name = gain_set(opts.gains)[0]
+    gains_name = gain_set(opts.gains, opts.gains_file)[0]
     save(out / "signals.npz", signals, scenario=opts.scenario.name, controller=opts.controller,
          gains=gains_name, bus=bus)
     pstats = json.loads((out / "plant.json").read_text())
@@ -229,7 +233,7 @@ def run(opts: RunOptions, progress: Any = None) -> dict[str, Any]:
     }
     if opts.rrd:
         result["outputs"]["rrd"] = str(_merge_rrd(out))
-    (out / "result.json").write_text(json.dumps(result, indent=2))
+    atomic_json(out / "result.json", result)
     return result
 
 

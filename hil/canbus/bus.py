@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import errno
 import ipaddress
+import logging
 import os
 import socket
 import time
@@ -257,6 +258,35 @@ class FilteredBus(can.BusABC):
         self.inner.shutdown()
 
 
+class _CanWarnings(logging.Handler):
+    """Holds what python-can logs while a backend opens (e.g. "Kvaser canlib is unavailable."), so that a
+    failed open is one line that includes it; after a good open the lines go out as python-can meant."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.lines: list[str] = []
+        self.records: list[logging.LogRecord] = []
+        self._logger = logging.getLogger("can")
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.records.append(record)
+        self.lines.append(" ".join(record.getMessage().split()))
+
+    def __enter__(self) -> _CanWarnings:
+        self._propagate = self._logger.propagate
+        self._logger.addHandler(self)
+        self._logger.propagate = False
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self._logger.removeHandler(self)
+        self._logger.propagate = self._propagate
+
+    def replay(self) -> None:
+        for record in self.records:
+            self._logger.handle(record)
+
+
 def open_bus(spec: str | BusSpec, *, receive_own: bool = False, own_tx_ids: Iterable[int] = (),
              fd: bool = False) -> can.BusABC:
     """Open the bus ``spec`` (a ``--bus`` string or a :class:`BusSpec`).
@@ -287,11 +317,18 @@ def open_bus(spec: str | BusSpec, *, receive_own: bool = False, own_tx_ids: Iter
                            f"or set {_ALLOW_ENV}=1 if you really mean it")
     elif receive_own:
         kwargs["receive_own_messages"] = True
+    warnings = _CanWarnings()
     try:
-        bus = can.Bus(interface=bs.interface, channel=bs.channel, **kwargs)
-    except (can.CanError, OSError, ImportError, ValueError, TypeError) as exc:
+        with warnings:
+            bus = can.Bus(interface=bs.interface, channel=bs.channel, **kwargs)
+    except Exception as exc:  # noqa: BLE001 - a backend can fail any way (kvaser without canlib: NameError)
         text_exc = " ".join(str(exc).split()) or type(exc).__name__
-        raise BusError(f"--bus {text!r}: cannot open {bs.interface} channel {bs.channel!r}: {text_exc}") from None
+        if not isinstance(exc, (can.CanError, OSError, ImportError, ValueError, TypeError)):
+            text_exc = f"{type(exc).__name__}: {text_exc}"  # a backend's bug, e.g. kvaser without canlib
+        said = f" ({'; '.join(warnings.lines)})" if warnings.lines else ""
+        raise BusError(f"--bus {text!r}: cannot open {bs.interface} channel {bs.channel!r}: "
+                       f"{text_exc}{said}") from None
+    warnings.replay()
     own = frozenset(own_tx_ids)
     if receive_own or not own:
         return bus

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import json
+import math
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -14,7 +16,43 @@ EXIT_OK = 0
 EXIT_FAIL = 1  # the run worked but its verdict is negative (e.g. replay divergence)
 EXIT_USAGE = 2  # bad input: config, CLI, frames, logs
 EXIT_INVALID = 3  # `hil run`: the run finished and wrote every output, but its verdict says: not valid
-EXIT_INTERRUPTED = 130
+EXIT_INTERRUPTED = 130  # SIGINT (128 + 2)
+EXIT_TERMINATED = 143  # SIGTERM (128 + 15)
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse with its usage errors as one line (``prog: error: what``), exit 2; subparsers inherit it."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {' '.join(message.split())} (see --help)\n")
+
+
+def _number(text: str, *, integer: bool = False) -> float:
+    try:
+        value = int(text) if integer else float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not {'an integer' if integer else 'a number'}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
+    return value
+
+
+def number(*, gt: float | None = None, ge: float | None = None, le: float | None = None,
+           integer: bool = False) -> Callable[[str], Any]:
+    """An argparse ``type=``: a finite number (int with ``integer``) within the given bounds."""
+
+    def parse(text: str) -> float:
+        value = _number(text, integer=integer)
+        if gt is not None and not value > gt:
+            raise argparse.ArgumentTypeError(f"{text!r}: must be > {gt:g}")
+        if ge is not None and not value >= ge:
+            raise argparse.ArgumentTypeError(f"{text!r}: must be >= {ge:g}")
+        if le is not None and not value <= le:
+            raise argparse.ArgumentTypeError(f"{text!r}: must be <= {le:g}")
+        return value
+
+    parse.__name__ = "integer" if integer else "number"  # argparse names the type in its message
+    return parse
 
 
 def run_main(body: Callable[[argparse.Namespace], int], parser: argparse.ArgumentParser,
@@ -27,11 +65,28 @@ def run_main(body: Callable[[argparse.Namespace], int], parser: argparse.Argumen
     try:
         return body(args)
     except HilError as exc:
-        print(f"{parser.prog}: error: {exc}", file=sys.stderr)
+        print(f"{parser.prog}: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         print(f"{parser.prog}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except OSError as exc:
+        if exc.errno not in _DISK_ERRNOS:
+            raise
+        print(f"{parser.prog}: error: cannot write {exc.filename or 'an output'}: {exc.strerror}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+#: a full or read-only disk where some library writes a file itself (matplotlib, python-can writers)
+_DISK_ERRNOS = (errno.ENOSPC, errno.EROFS, errno.EDQUOT, errno.EIO, errno.EFBIG)
+
+
+def check_outputs(args: argparse.Namespace, files: Sequence[str] = ("rrd", "can_log", "signals", "stats")) -> None:
+    """Before any work: every output file option of ``args`` that is set can be written (one line if not)."""
+    from hil.record.outputs import check_out_file
+
+    for name in files:
+        check_out_file(getattr(args, name, None), "--" + name.replace("_", "-"))
 
 
 def print_json(obj: Any) -> None:

@@ -8,13 +8,13 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from hil.canbus.codec import dbc_path
-from hil.cli.common import add_controller_args, add_plant_args, run_main
+from hil.cli.common import OneLineParser, add_controller_args, add_plant_args, check_outputs, number, run_main
 from hil.daemon.args import add_common_daemon_args, outputs_from_args, rt_from_args
 from hil.daemon.common import Say
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = OneLineParser(
         prog="hil-ctrl",
         description="The motor control unit's speed loop on a CAN bus: answers every INV_Feedback frame "
                     "with an MCU_CurrentCmd, publishes its status and timing. Runs until SIGINT/SIGTERM "
@@ -22,9 +22,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_common_daemon_args(p, fifo_priority=51)  # the device under test answers first, like its ISR
     add_controller_args(p)
     add_plant_args(p)
-    p.add_argument("--fb-timeout-ms", type=float, default=5.0, metavar="MS",
+    p.add_argument("--fb-timeout-ms", type=number(gt=0, le=60_000), default=5.0, metavar="MS",
                    help="no valid feedback for this long -> FAULT, zero command (default: 5 ms)")
-    p.add_argument("--duration", type=float, default=None, metavar="S", help="exit after S seconds")
+    p.add_argument("--duration", type=number(gt=0, le=86_400), default=None, metavar="S", help="exit after S seconds")
     p.add_argument("--scenario", default=None, metavar="NAME",
                    help="apply this scenario's faults that target the controller (node: ctrl)")
     return p
@@ -42,6 +42,7 @@ def _body(args: argparse.Namespace) -> int:
     _, gains = gain_set(args.gains, Path(args.gains_file) if args.gains_file else None)
     controller = make_controller(args.controller, gains, nominal_model(cfg))
     faults = load_scenario(args.scenario).faults if args.scenario else ()
+    check_outputs(args)
     settings = CtrlSettings(bus=args.bus, faults=faults, lockstep=args.lockstep, fb_timeout_s=args.fb_timeout_ms / 1e3,
                             duration_s=args.duration, cycle_s=1.0 / cfg.simulation.cycle_hz, dbc=str(dbc_path(args.dbc, args.fd)),
                             rt=rt_from_args(args), outputs=outputs_from_args(args))

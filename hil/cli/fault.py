@@ -21,24 +21,24 @@ from collections.abc import Sequence
 
 import can
 
-from hil.cli.common import EXIT_OK, add_dbc_args, run_main
+from hil.cli.common import EXIT_OK, OneLineParser, add_dbc_args, number, run_main
 
 KINDS = ("flood", "fuzz", "spoof", "stale")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="hil fault", description=__doc__.split("\n\n")[0],
+    p = OneLineParser(prog="hil fault", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
                                 epilog=__doc__.split("\n", 2)[2])
     p.add_argument("kind", choices=KINDS, help="what to inject")
     p.add_argument("--bus", required=True, metavar="SPEC", help="the bus (as for hil-plant)")
-    p.add_argument("--duration", type=float, default=1.0, metavar="S", help="how long (default 1 s)")
-    p.add_argument("--rate", type=float, default=1000.0, metavar="HZ", help="frames per second (default 1000)")
-    p.add_argument("--count", type=int, default=100_000, metavar="N", help="at most N frames (default 100000)")
+    p.add_argument("--duration", type=number(gt=0, le=86_400), default=1.0, metavar="S", help="how long (default 1 s)")
+    p.add_argument("--rate", type=number(gt=0, le=1e7), default=1000.0, metavar="HZ", help="frames per second (default 1000)")
+    p.add_argument("--count", type=number(ge=1, integer=True), default=100_000, metavar="N", help="at most N frames (default 100000)")
     p.add_argument("--message", default="MCU_CurrentCmd", metavar="NAME",
                    help="message for spoof/stale (default MCU_CurrentCmd)")
-    p.add_argument("--delay", type=float, default=0.0, metavar="S", help="wait S seconds before starting")
-    p.add_argument("--seed", type=int, default=0, help="random seed (fuzz, spoof)")
+    p.add_argument("--delay", type=number(ge=0, le=3600), default=0.0, metavar="S", help="wait S seconds before starting")
+    p.add_argument("--seed", type=number(integer=True), default=0, help="random seed (fuzz, spoof)")
     add_dbc_args(p)
     return p
 
@@ -48,8 +48,6 @@ def _body(args: argparse.Namespace) -> int:
     from hil.canbus.codec import Codec, dbc_path
     from hil.errors import ConfigError
 
-    if args.rate <= 0 or args.duration <= 0 or args.count < 1:
-        raise ConfigError("--rate, --duration and --count must be positive")
     codec = Codec(dbc_path(args.dbc, args.fd))
     if args.kind in ("spoof", "stale") and args.message not in codec.message_names:
         raise ConfigError(f"--message {args.message!r}: not in the DBC (known: {', '.join(codec.message_names)})")

@@ -7,8 +7,9 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from hil.cli.common import (EXIT_INVALID, EXIT_OK, add_controller_args, add_dbc_args, add_plant_args,
-                            format_metrics, print_json, run_main)
+from hil.record.outputs import check_out_dir
+from hil.cli.common import (EXIT_INVALID, EXIT_OK, OneLineParser, add_controller_args, add_dbc_args,
+                            add_plant_args, format_metrics, number, print_json, run_main)
 
 
 def _cmd_sim(args: argparse.Namespace) -> int:
@@ -27,6 +28,8 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     from hil.app.sim import default_codec
     from hil.canbus.codec import dbc_path
 
+    if args.out:
+        check_out_dir(Path(args.out))
     signals, plant, ctrl = simulate_nodes(scenario, args.controller, gains, plant_cfg,
                                           codec=default_codec(dbc_path(args.dbc, args.fd)))
     react = reactions(plant, ctrl)
@@ -51,7 +54,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
 def _cmd_run(args: argparse.Namespace) -> int:
     import sys as _sys
 
-    from hil.config import gain_set, load_scenario
+    from hil.config import gain_set, load_plant_config, load_scenario
     from hil.control import CONTROLLERS
     from hil.errors import ConfigError
     from hil.app.runner import RunOptions, run
@@ -59,9 +62,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.controller not in CONTROLLERS:
         raise ConfigError(f"unknown controller {args.controller!r} (known: {', '.join(CONTROLLERS)})")
     scenario = load_scenario(args.scenario)
-    gain_set(args.gains)  # validate the name before starting processes
+    gains_file = Path(args.gains_file) if args.gains_file else None
+    gain_set(args.gains, gains_file)  # validate the file and the name before starting processes
+    load_plant_config(Path(args.config) if args.config else None)
+    check_out_dir(Path(args.out))
     opts = RunOptions(scenario=scenario, scenario_arg=args.scenario, controller=args.controller,
-                      gains=args.gains, bus=args.bus, lockstep=args.lockstep, out=Path(args.out),
+                      gains=args.gains, gains_file=gains_file, bus=args.bus, lockstep=args.lockstep, out=Path(args.out),
                       config=Path(args.config) if args.config else None, rt=args.rt,
                       rrd=not args.no_rrd, rerun_connect=args.rerun_connect,
                       kill_ctrl_at_s=args.kill_ctrl_at, restart_after_s=args.restart_after, twin=args.twin,
@@ -98,6 +104,7 @@ def _cmd_run_all(args: argparse.Namespace) -> int:
     bad = [c for c in controllers if c not in CONTROLLERS]
     if bad or not controllers:
         raise ConfigError(f"--controllers: unknown {bad} (known: {', '.join(CONTROLLERS)})")
+    check_out_dir(Path(args.out))
     report = run_all(Path(args.out), controllers=controllers, bus=args.bus, lockstep=args.lockstep,
                      rt=args.rt, offline_report=not args.no_offline,
                      progress=lambda s: print(f"hil run-all: {s}", file=sys.stderr, flush=True))
@@ -108,13 +115,14 @@ def _cmd_run_all(args: argparse.Namespace) -> int:
 def _cmd_report(args: argparse.Namespace) -> int:
     from hil.app.report import write_report
 
+    check_out_dir(Path(args.out))
     path = write_report(Path(args.out), progress=not args.quiet)
     print(f"report: {path}")
     return EXIT_OK
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="hil", description="hil-ev: software HIL rig for an EV PMSM traction drive.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -152,9 +160,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object: metrics and timing")
     p.add_argument("--no-twin", dest="twin", action="store_false", default=True,
                    help="do not run hil sim of the same scenario to check the result against (verdict)")
-    p.add_argument("--kill-ctrl-at", type=float, default=None, metavar="S",
+    p.add_argument("--kill-ctrl-at", type=number(ge=0, le=3600), default=None, metavar="S",
                    help="drill: SIGKILL hil-ctrl S seconds after the scenario started")
-    p.add_argument("--restart-after", type=float, default=None, metavar="S",
+    p.add_argument("--restart-after", type=number(ge=0, le=3600), default=None, metavar="S",
                    help="drill: start a new hil-ctrl S seconds after killing it")
     p.set_defaults(func=_cmd_run)
 

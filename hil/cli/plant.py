@@ -8,13 +8,13 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from hil.canbus.codec import dbc_path
-from hil.cli.common import add_plant_args, run_main
+from hil.cli.common import OneLineParser, add_plant_args, check_outputs, number, run_main
 from hil.daemon.args import add_common_daemon_args, outputs_from_args, rt_from_args
 from hil.daemon.common import Say
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = OneLineParser(
         prog="hil-plant",
         description="Emulate the power world of an EV traction drive on a CAN bus: the inverter with its "
                     "10 kHz current loop, the PMSM, the shaft and the load (test bench or vehicle), plus the "
@@ -23,11 +23,11 @@ def build_parser() -> argparse.ArgumentParser:
     add_plant_args(p)
     p.add_argument("--scenario", default="paper-load-step", metavar="NAME",
                    help="scenario name or YAML path (default: paper-load-step)")
-    p.add_argument("--cmd-timeout-ms", type=float, default=5.0, metavar="MS",
+    p.add_argument("--cmd-timeout-ms", type=number(gt=0, le=60_000), default=5.0, metavar="MS",
                    help="no valid command for this long -> safe state (default: 5 ms = 5 cycles)")
-    p.add_argument("--resync-frames", type=int, default=3, metavar="N",
+    p.add_argument("--resync-frames", type=number(ge=1, le=1_000_000, integer=True), default=3, metavar="N",
                    help="valid commands needed to leave the safe state (default: 3)")
-    p.add_argument("--wait-peer", type=float, default=15.0, metavar="S",
+    p.add_argument("--wait-peer", type=number(gt=0, le=3600), default=15.0, metavar="S",
                    help="how long to wait for the controller's first frame (default: 15 s)")
     p.add_argument("--started-file", metavar="FILE", type=Path, default=None,
                    help="write the wall time to FILE when the scenario clock starts (drills, scripts)")
@@ -43,6 +43,7 @@ def _body(args: argparse.Namespace) -> int:
         raise ConfigError("--cmd-timeout-ms must be > 0 and --resync-frames >= 1")
     cfg = load_plant_config(Path(args.config) if args.config else None)
     scenario = load_scenario(args.scenario)
+    check_outputs(args, ("rrd", "can_log", "signals", "stats", "started_file"))
     settings = PlantSettings(bus=args.bus, lockstep=args.lockstep, cmd_timeout_s=args.cmd_timeout_ms / 1e3,
                              resync_frames=args.resync_frames, wait_peer_s=args.wait_peer, dbc=str(dbc_path(args.dbc, args.fd)),
                              started_file=args.started_file, rt=rt_from_args(args),

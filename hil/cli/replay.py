@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from hil.cli.common import EXIT_FAIL, EXIT_INTERRUPTED, EXIT_OK, add_dbc_args, print_json
+from hil.cli.common import EXIT_FAIL, EXIT_INTERRUPTED, EXIT_OK, add_dbc_args, number, print_json
 
 REPLAY_EPILOG = """\
 examples:
@@ -42,10 +42,10 @@ def add_replay_parser(sub: Any) -> argparse.ArgumentParser:
     mode.add_argument("--rerun-controller", metavar="NAME",
                       help="offline regression: feed the log into a fresh controller NAME and compare commands")
     timed = p.add_argument_group("timed replay (--bus)")
-    timed.add_argument("--speed", type=float, default=1.0, metavar="F",
+    timed.add_argument("--speed", type=number(gt=0), default=1.0, metavar="F",
                        help="time scale: the logged spacing is divided by F (default 1)")
     timed.add_argument("--loop", action="store_true", help="repeat the log (forever unless --count)")
-    timed.add_argument("--count", type=int, default=None, metavar="N",
+    timed.add_argument("--count", type=number(ge=1, integer=True), default=None, metavar="N",
                        help="number of passes (default 1; with --loop and no --count: until SIGINT)")
     timed.add_argument("--rt", action="store_true",
                        help="real-time set-up for the sender (SCHED_FIFO 40, below the daemons' 50; mlockall; "
@@ -111,8 +111,6 @@ def _timed(args: argparse.Namespace) -> int:
     from hil.errors import ConfigError
     from hil.app.replay import Replayer, load_frames, parse_ids, select_frames, sender_ids, stop_signals
 
-    if args.count is not None and args.count < 1:
-        raise ConfigError(f"--count must be >= 1, got {args.count}")
     passes = args.count if args.count is not None else (None if args.loop else 1)
     frames = load_frames(args.log)
     ids = None
@@ -132,8 +130,6 @@ def _timed(args: argparse.Namespace) -> int:
     chosen = select_frames(frames, ids)
     if not chosen:
         raise ConfigError(f"{args.log}: no frame matches ({what}); {len(frames)} frames in the log")
-    if not (args.speed > 0 and args.speed != float("inf")):
-        raise ConfigError(f"--speed must be a positive number, got {args.speed:g}")
     bus = open_bus(args.bus, fd=any(m.is_fd for m in chosen))  # CAN FD frames need an FD bus
     try:
         replayer = Replayer(chosen, bus, speed=args.speed, passes=passes)
@@ -228,5 +224,28 @@ def cmd_view(args: argparse.Namespace) -> int:
 
     p = Path(args.path)
     target = p / "run.rrd" if p.is_dir() else p
+    check_recording(target)
     print(view(target))
     return EXIT_OK
+
+
+def check_recording(path: Path) -> None:
+    """Refuse (one line) anything but a whole Rerun recording: missing, not ``.rrd``, another format's
+    bytes, or truncated/corrupt (``rerun rrd verify`` fails, e.g. no footer)."""
+    from hil.errors import RecordingError
+    from hil.record.telemetry import verify_recording
+
+    try:
+        with open(path, "rb") as f:
+            head = f.read(4)
+    except FileNotFoundError:
+        raise RecordingError(f"{path}: no such recording") from None
+    except OSError as exc:
+        raise RecordingError(f"{path}: cannot read: {exc.strerror}") from None
+    if path.suffix != ".rrd":
+        raise RecordingError(f"{path}: not a Rerun recording (expected a .rrd file)")
+    if head != b"RRF2":
+        raise RecordingError(f"{path}: not a Rerun recording (no RRF2 header: {head!r})")
+    ok, _why = verify_recording(path)
+    if not ok:
+        raise RecordingError(f"{path}: truncated or corrupt Rerun recording (`rerun rrd verify` fails)")

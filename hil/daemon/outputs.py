@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -13,10 +12,9 @@ from hil.daemon.common import DaemonOutputs
 
 
 def write_json(path: Path, data: dict[str, Any]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, default=float))
-    tmp.replace(path)
+    from hil.record.outputs import atomic_json
+
+    atomic_json(path, data)
 
 
 def open_outputs(out: DaemonOutputs, signals: tuple[str, ...], *, blueprint: bool) -> tuple[Any, Any]:
@@ -52,7 +50,7 @@ def finish_outputs(out: DaemonOutputs, record: dict[str, Any], rec: Any, log: An
         try:
             write_json(out.stats, data)
         except OSError as exc:
-            errors.append(f"stats {out.stats}: {exc.strerror}")
+            errors.append(f"stats: {exc}")
     return errors
 
 
@@ -66,7 +64,7 @@ def close_outputs(out: DaemonOutputs, record: dict[str, Any], rec: Any, log: Any
         try:
             save(out.signals, record)
         except OSError as exc:
-            errors.append(f"signals {out.signals}: {exc.strerror}")
+            errors.append(f"signals: {exc}")
     for closer, what in ((rec, "recording"), (log, "CAN log")):
         if closer is not None:
             try:

@@ -36,13 +36,16 @@ def merge(plant: dict[str, np.ndarray], ctrl: dict[str, np.ndarray]) -> dict[str
 
 
 def save(path: Path, signals: dict[str, np.ndarray], **meta: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(path, **signals, **{f"meta_{k}": np.array(v) for k, v in meta.items()})
+    """Write ``signals.npz`` atomically: a full disk leaves the previous file (or none), never a torn one."""
+    from hil.record.outputs import atomic_write
+
+    arrays = {**signals, **{f"meta_{k}": np.array(v) for k, v in meta.items()}}
+    atomic_write(Path(path), lambda f: np.savez_compressed(f, **arrays))
 
 
 def load(path: Path) -> dict[str, np.ndarray]:
     try:
         with np.load(path) as data:
             return {k: data[k] for k in data.files if not k.startswith("meta_")}
-    except (OSError, ValueError) as exc:
-        raise RecordingError(f"{path}: cannot read signals: {exc}") from None
+    except (OSError, ValueError, EOFError) as exc:
+        raise RecordingError(f"{path}: cannot read signals: {exc or type(exc).__name__}") from None

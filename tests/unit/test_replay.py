@@ -355,7 +355,7 @@ def test_usage_errors_exit_2(tmp_path, capsys):
     fb_only = write_candump(tmp_path / "fb.log", [(1.0, 0x060, bytes(8))])
     cases = [
         (["replay", str(log)], "one of the arguments --bus --rerun-controller is required"),
-        (["replay", str(log), "--bus", "virtual:x", "--speed", "0"], "--speed must be a positive number"),
+        (["replay", str(log), "--bus", "virtual:x", "--speed", "0"], "argument --speed: '0': must be > 0"),
         (["replay", str(log), "--bus", "virtual:x", "--only", "0x60", "--sender", "PLANT"], "not allowed with"),
         (["replay", str(log), "--bus", "virtual:x", "--only", "bogus"], "neither a CAN ID"),
         (["replay", str(log), "--bus", "virtual:x", "--sender", "ECU"], "no node 'ECU'"),
