@@ -115,8 +115,8 @@ def test_a_flood_into_a_full_transmit_queue_is_counted_as_enobufs_never_raised(s
         assert tx.errors > 0 and tx.frames >= qlen, f"a {n}-frame burst into a {qlen}-frame queue: {tx}"
         assert tx.frames + tx.errors == n
         assert os.strerror(errno.ENOBUFS) in tx.last_error, tx.last_error
-        first = listener.recv(2.0 + WAIT_S)
-        heard = ([first] if first is not None else []) + _drain(listener)
+        time.sleep(2.0 + 0.5)  # the last accepted frames leave the queue 2 s after the flood ended
+        heard = _drain(listener)
         assert len(heard) == tx.frames  # every frame the sender counted as sent arrived, the rest did not
         assert all(codec.decode(m).crc_ok for m in heard)
     assert tx.stats(1.0)["tx_errors"] == tx.errors and tx.stats(1.0)["tx_last_error"] == tx.last_error
@@ -161,8 +161,9 @@ def test_the_can_fd_profile_over_vcan0():
     with open_bus(CHANNEL, fd=True) as tx, open_bus(CHANNEL, fd=True) as rx, open_bus(CHANNEL) as classic:
         sent = []
         for name in names:
+            enc = codec.encoder(name)
             for _ in range(3):
-                msg = codec.encoder(name).encode(codec.initial_values(name))
+                msg = enc.encode(codec.initial_values(name))
                 assert msg.is_fd
                 tx.send(msg)
                 sent.append(msg)
