@@ -115,8 +115,11 @@ def test_a_flood_into_a_full_transmit_queue_is_counted_as_enobufs_never_raised(s
         assert tx.errors > 0 and tx.frames >= qlen, f"a {n}-frame burst into a {qlen}-frame queue: {tx}"
         assert tx.frames + tx.errors == n
         assert os.strerror(errno.ENOBUFS) in tx.last_error, tx.last_error
-        time.sleep(2.0 + 0.5)  # the last accepted frames leave the queue 2 s after the flood ended
-        heard = _drain(listener)
+        # the accepted frames leave the queue 2 s after they went in (late, on a starved guest): wait for each
+        heard: list[can.Message] = []
+        while len(heard) < tx.frames and (m := listener.recv(2.0 + WAIT_S)) is not None:
+            heard.append(m)
+        assert listener.recv(QUIET_S) is None, "more frames arrived than the sender counted as sent"
         assert len(heard) == tx.frames  # every frame the sender counted as sent arrived, the rest did not
         assert all(codec.decode(m).crc_ok for m in heard)
     assert tx.stats(1.0)["tx_errors"] == tx.errors and tx.stats(1.0)["tx_last_error"] == tx.last_error
