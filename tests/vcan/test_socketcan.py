@@ -105,7 +105,7 @@ def test_a_flood_into_a_full_transmit_queue_is_counted_as_enobufs_never_raised(s
     tc = os.popen(f"tc qdisc replace dev {dev} root netem delay 2s limit {qlen} 2>&1").read()
     assert "netem" in os.popen(f"tc qdisc show dev {dev}").read(), tc
     codec = Codec()
-    tx = TxCounter()
+    tx = TxCounter(codec.profile)
     n = 300
     with open_bus(dev) as sender, open_bus(dev) as listener:
         txr = Transmitter(sender, codec, ("INV_Feedback",), None, tx, None)
