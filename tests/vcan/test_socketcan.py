@@ -5,7 +5,7 @@
 - kernel receive timestamps (SO_TIMESTAMP): ``msg.timestamp`` is when the kernel queued the frame, not
   when Python read it;
 - kernel-side ID filters (python-can ``can_filters`` = CAN_RAW filters), and own-ID frames of a second sender;
-- a full transmit queue: ENOBUFS, which hil's Transmitter counts and reports instead of raising;
+- a full transmit queue: ENOBUFS, which hil's daemon send path counts and reports instead of raising;
 - CAN FD on vcan0 (MTU 72): python-can FD frames, hil's CAN FD profile, and classical sockets that never see them;
 - the one-line error (exit 2) when the interface is missing or down.
 """
@@ -94,9 +94,9 @@ def test_kernel_side_id_filters_and_foreign_own_id_frames():
 def test_a_flood_into_a_full_transmit_queue_is_counted_as_enobufs_never_raised(scratch_vcan):
     """A transmit queue of txqueuelen 10 frames (CAN's default length) in front of a bus that does not drain
     for 2 s (netem: delay 2 s, limit = txqueuelen; on real CAN: no node ACKs, or a bus too slow for the
-    load): the kernel answers the rest of a flood with ENOBUFS; Transmitter.send counts each, never raises."""
+    load): the kernel answers the rest of a flood with ENOBUFS; hil's send counts each, never raises."""
     from hil.canbus.codec import Codec
-    from hil.daemon.common import Transmitter, TxCounter
+    from hil.daemon.common import TxCounter, send
 
     dev = scratch_vcan("vcanflood")
     ip("link", "set", dev, "txqueuelen", "10")
@@ -108,10 +108,9 @@ def test_a_flood_into_a_full_transmit_queue_is_counted_as_enobufs_never_raised(s
     tx = TxCounter(codec.profile)
     n = 300
     with open_bus(dev) as sender, open_bus(dev) as listener:
-        txr = Transmitter(sender, codec, ("INV_Feedback",), None, tx, None)
-        values = codec.initial_values("INV_Feedback")
-        for k in range(n):
-            txr.send("INV_Feedback", values, k * 1e-3)  # never raises
+        enc, values = codec.encoder("INV_Feedback"), codec.initial_values("INV_Feedback")
+        for _ in range(n):
+            send(sender, enc.encode(values), tx, None)  # the daemons' way out (send_frames): never raises
         assert tx.errors > 0 and tx.frames >= qlen, f"a {n}-frame burst into a {qlen}-frame queue: {tx}"
         assert tx.frames + tx.errors == n
         assert os.strerror(errno.ENOBUFS) in tx.last_error, tx.last_error
