@@ -70,6 +70,9 @@ class InverterParams(_Frozen):
     vdc_v: float = Field(750.0, gt=0)
     i_max_a: float = Field(250.0, gt=0)
     pwm_hz: float = Field(10000.0, gt=0)
+    # torque mode: MTPA + field-weakening references from the measured speed and DC link (README "Envelope")
+    field_weakening: bool = True
+    voltage_margin: float = Field(0.01, ge=0, lt=0.5)  # share of Vdc/sqrt(3) kept for current transients
 
     @property
     def v_max(self) -> float:

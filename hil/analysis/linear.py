@@ -127,7 +127,7 @@ def _exact_current_loop(cfg: PlantConfig) -> tuple[np.ndarray, np.ndarray, np.nd
     kt = m.torque_constant
     j, b = mech.inertia_kgm2, mech.friction_nms_per_rad
     rs, lq, flux, pp = m.rs_ohm, m.lq_h, m.flux_wb, m.pole_pairs
-    _, _, kp, ki = pi_gains(m.rs_ohm, m.ld_h, m.lq_h, cl.bandwidth_hz)
+    _, _, kp, ki = pi_gains(m.rs_ohm, m.ld_h, m.lq_h, cl.bandwidth_hz, 1.0 / cl.rate_hz)
     tc = 1.0 / cl.rate_hz
     n_cur = round(cl.rate_hz / cfg.simulation.cycle_hz)
     # continuous winding + shaft, states [iq, w], input vq

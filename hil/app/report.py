@@ -43,8 +43,15 @@ def max_iq_a(w_mech: float, cfg: PlantConfig) -> float:
 
 
 def max_torque_nm(w_mech: float, cfg: PlantConfig) -> float:
-    """T_max(w) = Kt * max_iq(w) (id = 0, so no reluctance torque)."""
-    return cfg.motor.torque_constant * max_iq_a(w_mech, cfg)
+    """T_max(w): the motoring edge of the torque-speed envelope (MTPA and field weakening when the inverter
+    does them, else id = 0: Kt * max_iq(w))."""
+    if not cfg.inverter.field_weakening:
+        return cfg.motor.torque_constant * max_iq_a(w_mech, cfg)
+    from hil.plant.envelope import max_torque
+
+    m = cfg.motor
+    return max_torque(1.0, m.pole_pairs * w_mech, cfg.inverter.v_max, cfg.inverter.i_max_a, m.rs_ohm, m.ld_h,
+                      m.lq_h, m.flux_wb, float(m.pole_pairs))[0]
 
 
 def corner_speed_rpm(cfg: PlantConfig) -> float:

@@ -75,7 +75,7 @@ def make_nodes(scenario: Scenario, controller: str, gains: GainSet, plant_cfg: P
     """The plant and controller nodes of a run with the daemons' defaults (timeouts, resync)."""
     codec = codec if codec is not None else default_codec()
     plant = PlantNode(plant_cfg, scenario, codec)
-    ctrl = CtrlNode(make_controller(controller, gains, nominal_model(plant_cfg)), codec,
+    ctrl = CtrlNode(make_controller(controller, gains, nominal_model(plant_cfg, scenario.load)), codec,
                     cycle_s=plant.cycle_s, faults=scenario.faults, capacity=plant.n_cycles)
     return plant, ctrl
 

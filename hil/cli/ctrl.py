@@ -40,8 +40,10 @@ def _body(args: argparse.Namespace) -> int:
         raise ConfigError("--fb-timeout-ms must be > 0")
     cfg = load_plant_config(Path(args.config) if args.config else None)
     _, gains = gain_set(args.gains, Path(args.gains_file) if args.gains_file else None)
-    controller = make_controller(args.controller, gains, nominal_model(cfg))
-    faults = load_scenario(args.scenario).faults if args.scenario else ()
+    scenario = load_scenario(args.scenario) if args.scenario else None
+    load = scenario.load if scenario is not None else "bench"
+    controller = make_controller(args.controller, gains, nominal_model(cfg, load))
+    faults = scenario.faults if scenario is not None else ()
     check_outputs(args)
     settings = CtrlSettings(bus=args.bus, faults=faults, lockstep=args.lockstep, fb_timeout_s=args.fb_timeout_ms / 1e3,
                             duration_s=args.duration, cycle_s=1.0 / cfg.simulation.cycle_hz, dbc=str(dbc_path(args.dbc, args.fd)),

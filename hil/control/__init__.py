@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from hil.config import GainSet, PlantConfig
-from hil.control.base import ControlOutput, NominalModel, SpeedController
+from hil.control.base import ControlOutput, MachineModel, NominalModel, SpeedController
 from hil.control.pi import PiController
 from hil.control.smc import SmcController
 from hil.control.smdo import SlidingModeDisturbanceObserver
@@ -21,12 +21,18 @@ def has_observer(name: str) -> bool:
     return name in OBSERVER_CONTROLLERS
 
 
-def nominal_model(plant: PlantConfig) -> NominalModel:
-    """The controller's nominal model: the plant's *configured* (not drifted) parameters."""
-    return NominalModel(kt_nm_per_a=plant.motor.torque_constant,
-                        inertia_kgm2=plant.mechanics.inertia_kgm2,
-                        i_max_a=plant.inverter.i_max_a,
-                        ts_s=1.0 / plant.simulation.cycle_hz)
+def nominal_model(plant: PlantConfig, load: str = "bench") -> NominalModel:
+    """The controller's nominal model: the plant's *configured* (not drifted) parameters, the inertia of the
+    load it drives (the car's reflected inertia with ``load: vehicle``) and the envelope of the machine."""
+    from hil.plant.loads import load_model
+
+    m, inv = plant.motor, plant.inverter
+    machine = MachineModel(m.rs_ohm, m.ld_h, m.lq_h, m.flux_wb, m.pole_pairs, inv.vdc_v, inv.voltage_margin)
+    return NominalModel(kt_nm_per_a=m.torque_constant,
+                        inertia_kgm2=plant.mechanics.inertia_kgm2 + load_model(load).reflected_inertia(plant),
+                        i_max_a=inv.i_max_a,
+                        ts_s=1.0 / plant.simulation.cycle_hz,
+                        machine=machine if inv.field_weakening else None)
 
 
 def make_controller(name: str, gains: GainSet, model: NominalModel) -> SpeedController:

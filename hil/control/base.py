@@ -21,17 +21,47 @@ class ControlOutput(NamedTuple):
 
 
 @dataclass(frozen=True)
+class MachineModel:
+    """The nominal machine and DC link, for the torque-speed envelope that bounds every controller's output."""
+
+    rs_ohm: float
+    ld_h: float
+    lq_h: float
+    flux_wb: float
+    pole_pairs: int
+    vdc_v: float
+    voltage_margin: float = 0.0
+
+
+@dataclass(frozen=True)
 class NominalModel:
-    """What the controller believes about the drive (it keeps these when the plant drifts)."""
+    """What the controller believes about the drive (it keeps these when the plant drifts).
+
+    ``inertia_kgm2`` is what the controller faces: the rotor's plus the load's reflected inertia (the car's
+    m Rw^2 / (G^2 eta) when it is attached). With a ``machine`` the output is limited by the torque-speed
+    envelope at the measured speed (MTPA and field weakening at the DC link), else by +-I_max alone.
+    """
 
     kt_nm_per_a: float
     inertia_kgm2: float
     i_max_a: float
     ts_s: float
+    machine: MachineModel | None = None
 
     @property
     def a0(self) -> float:
         return self.kt_nm_per_a / self.inertia_kgm2
+
+    def iq_limits(self, speed_rpm: float) -> tuple[float, float]:
+        """(lo, hi) of iq* [A] at this speed: the envelope's braking and motoring torque over Kt."""
+        m = self.machine
+        if m is None:
+            return -self.i_max_a, self.i_max_a
+        from hil.plant.envelope import iq_limits
+
+        v = m.vdc_v / math.sqrt(3.0) * (1.0 - m.voltage_margin)
+        return iq_limits(speed_rpm * RAD_S_PER_RPM, v, self.i_max_a, m.rs_ohm, m.ld_h, m.lq_h, m.flux_wb,
+                         float(m.pole_pairs))
 
 
 class SpeedController(Protocol):
@@ -42,12 +72,12 @@ class SpeedController(Protocol):
     def step(self, speed_ref_rpm: float, speed_rpm: float, iq_meas_a: float) -> ControlOutput: ...
 
 
-def clamp(x: float, limit: float) -> float:
-    return limit if x > limit else (-limit if x < -limit else x)
+def clamp(x: float, lo: float, hi: float) -> float:
+    return hi if x > hi else (lo if x < lo else x)
 
 
-def integrate_unless_winding_up(integ: float, increment: float, unsat: float, limit: float) -> float:
+def integrate_unless_winding_up(integ: float, increment: float, unsat: float, lo: float, hi: float) -> float:
     """Conditional integration: freeze when the output is saturated and the increment pushes further."""
-    if (unsat > limit and increment > 0.0) or (unsat < -limit and increment < 0.0):
+    if (unsat > hi and increment > 0.0) or (unsat < lo and increment < 0.0):
         return integ
     return integ + increment

@@ -7,7 +7,7 @@ from hil.control.base import (RAD_S_PER_RPM, ControlOutput, NominalModel, clamp,
 
 
 class PiController:
-    """iq* = kp*e + ki*int(e), e = w* - w [rad/s]; |iq*| <= I_max."""
+    """iq* = kp*e + ki*int(e), e = w* - w [rad/s]; iq* inside the envelope (NominalModel.iq_limits)."""
 
     name = "pi"
 
@@ -22,7 +22,7 @@ class PiController:
 
     def step(self, speed_ref_rpm: float, speed_rpm: float, iq_meas_a: float) -> ControlOutput:
         e = (speed_ref_rpm - speed_rpm) * RAD_S_PER_RPM
-        lim = self.model.i_max_a
+        lo, hi = self.model.iq_limits(speed_rpm)
         unsat = self.kp * e + self.integ
-        self.integ = integrate_unless_winding_up(self.integ, self.ki * self.model.ts_s * e, unsat, lim)
-        return ControlOutput(clamp(unsat, lim), 0.0, 0.0, 0.0)
+        self.integ = integrate_unless_winding_up(self.integ, self.ki * self.model.ts_s * e, unsat, lo, hi)
+        return ControlOutput(clamp(unsat, lo, hi), 0.0, 0.0, 0.0)

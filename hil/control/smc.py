@@ -6,7 +6,7 @@
 ``sw`` is ``sign`` (smc-sign, chatters) or ``sat`` (smc-sat, boundary layer). ``smc-smdo`` adds the
 sliding-mode disturbance observer's compensation +d_hat/a0 (the paper's "-kd*d_hat" with kd = -1/a0).
 The surface integral is frozen while iq* is saturated (anti-windup), so every variant shares the same
-current limit and windup protection. Inside the boundary layer smc-sat is a PI with
+limit (the torque-speed envelope at the measured speed) and windup protection. Inside the boundary layer smc-sat is a PI with
 kp = (c + k1)/a0 + k3/phi and ki = c*(k1/a0 + k3/phi).
 """
 
@@ -55,6 +55,6 @@ class SmcController:
             d_hat = self.observer.update(w, iq_meas_a)
             unsat += d_hat / m.a0
             d_hat_nm = m.inertia_kgm2 * d_hat
-        lim = m.i_max_a
-        self.sigma = integrate_unless_winding_up(self.sigma, m.ts_s * e, unsat, lim)
-        return ControlOutput(clamp(unsat, lim), 0.0, d_hat_nm, s)
+        lo, hi = m.iq_limits(speed_rpm)
+        self.sigma = integrate_unless_winding_up(self.sigma, m.ts_s * e, unsat, lo, hi)
+        return ControlOutput(clamp(unsat, lo, hi), 0.0, d_hat_nm, s)

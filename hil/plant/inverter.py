@@ -1,7 +1,10 @@
 """Average-value two-level inverter: SVPWM linear-range voltage limit Vdc/sqrt(3).
 
-The d axis has priority (it holds id = 0 against the cross-coupling); the q axis gets what is left of the
-voltage circle. The one-PWM-period delay between the current loop's output and the applied voltage is
+A demand outside the voltage circle is scaled back along its own direction (both axes by the same factor).
+The d-axis-first limiter this replaces latched in regeneration at speed: when |we Lq iq| alone exceeded
+Vdc/sqrt(3) with iq < 0, the d axis took the whole circle, vq = 0, and the back-EMF held iq near -138 A at
+2200 rpm whatever was commanded; scaling keeps a share of the q voltage and the loop recovers from any point
+of the envelope (tests/unit/test_envelope.py). The one-PWM-period delay between the current loop's output and the applied voltage is
 kept in the plant state (see :mod:`hil.plant.system`).
 """
 
@@ -14,10 +17,9 @@ from numba import njit
 
 @njit(cache=True)
 def limit_voltage(v_d: float, v_q: float, v_max: float) -> tuple[float, float, bool]:
-    """Clamp (v_d, v_q) to the circle |v| <= v_max, d axis first. Returns (vd, vq, limited)."""
-    if v_d * v_d + v_q * v_q <= v_max * v_max:
+    """Scale (v_d, v_q) back onto the circle |v| <= v_max along its direction. Returns (vd, vq, limited)."""
+    mag2 = v_d * v_d + v_q * v_q
+    if mag2 <= v_max * v_max:
         return v_d, v_q, False
-    vd = min(max(v_d, -v_max), v_max)
-    vq_room = math.sqrt(max(v_max * v_max - vd * vd, 0.0))
-    vq = min(max(v_q, -vq_room), vq_room)
-    return vd, vq, True
+    k = v_max / math.sqrt(mag2)
+    return v_d * k, v_q * k, True

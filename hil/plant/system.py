@@ -20,6 +20,7 @@ from numba import njit
 
 from hil.config import PlantConfig
 from hil.plant.current_loop import current_pi_step, pi_gains
+from hil.plant.envelope import current_refs
 from hil.plant.loads import NU, U_GRADE, U_TORQUE, load_model, load_step
 from hil.plant.motor import electrical_step, torque
 from hil.plant.params import DRIVE, MACHINE, record
@@ -45,11 +46,7 @@ def run_cycle(x: np.ndarray, machine: np.ndarray, drive: np.ndarray, load: np.nd
     n_cur = int(d.n_cur)
     n_sub = int(d.n_sub)
     h = d.h_sub
-    imax = d.imax
-    # the inverter limits its current reference to the peak current (magnitude, d first)
-    idr = min(max(id_ref, -imax), imax)
-    room = math.sqrt(max(imax * imax - idr * idr, 0.0))
-    iqr = min(max(iq_ref, -room), room)
+    idr, iqr = firmware_refs(d, x[X_W], iq_ref, id_ref)
 
     i_d = x[X_ID]
     i_q = x[X_IQ]
@@ -65,7 +62,7 @@ def run_cycle(x: np.ndarray, machine: np.ndarray, drive: np.ndarray, load: np.nd
         if enabled:
             vd_new, vq_new, integ_d, integ_q, lim = current_pi_step(
                 idr, iqr, i_d, i_q, m.pp * w, integ_d, integ_q, d.kpd, d.kid, d.kpq, d.kiq,
-                d.ld0, d.lq0, d.flux0, d.decouple > 0.5, d.vmax, d.ts_cur)
+                d.rs0, d.ld0, d.lq0, d.flux0, d.decouple > 0.5, d.vmax, d.ts_cur)
             if lim:
                 n_lim += 1
         else:
@@ -108,6 +105,28 @@ def run_cycle(x: np.ndarray, machine: np.ndarray, drive: np.ndarray, load: np.nd
     x[X_T] += n_cur * n_sub * h
 
 
+@njit(cache=True)
+def firmware_refs(d, w, iq_ref, id_ref):  # noqa: ANN001, ANN201
+    """The inverter's current references for the command, inside its current (and voltage) limits.
+
+    With field weakening on (``d.fw``) the command's iq is a torque request T* = 1.5 p flux iq (iq-equivalent
+    amperes); the firmware turns it into (id*, iq*) by MTPA and field weakening at the measured speed and DC
+    link (:mod:`hil.plant.envelope`), keeping a voltage margin for the current loop's transients; the
+    command's id is added on top. Without it (``fw`` = 0) the command is (id*, iq*), clamped to the peak
+    current magnitude, d first.
+    """
+    imax = d.imax
+    if d.fw > 0.5:
+        t_ref = 1.5 * d.pp0 * d.flux0 * iq_ref
+        i_d, i_q = current_refs(t_ref, d.pp0 * w, d.vmax * (1.0 - d.v_margin), imax, d.rs0, d.ld0, d.lq0,
+                                d.flux0, d.pp0)
+        id_ref = i_d + id_ref
+        iq_ref = i_q
+    idr = min(max(id_ref, -imax), imax)
+    room = math.sqrt(max(imax * imax - idr * idr, 0.0))
+    return idr, min(max(iq_ref, -room), room)
+
+
 def machine_record(cfg: PlantConfig) -> np.ndarray:
     m, mech = cfg.motor, cfg.mechanics
     return record(MACHINE, rs=m.rs_ohm, ld=m.ld_h, lq=m.lq_h, flux=m.flux_wb, pp=m.pole_pairs,
@@ -116,12 +135,13 @@ def machine_record(cfg: PlantConfig) -> np.ndarray:
 
 def drive_record(cfg: PlantConfig) -> np.ndarray:
     m, inv, cl, sim = cfg.motor, cfg.inverter, cfg.current_loop, cfg.simulation
-    kpd, kid, kpq, kiq = pi_gains(m.rs_ohm, m.ld_h, m.lq_h, cl.bandwidth_hz)
+    kpd, kid, kpq, kiq = pi_gains(m.rs_ohm, m.ld_h, m.lq_h, cl.bandwidth_hz, 1.0 / cl.rate_hz)
     return record(DRIVE, vmax=inv.v_max, imax=inv.i_max_a, kpd=kpd, kid=kid, kpq=kpq, kiq=kiq,
                   ld0=m.ld_h, lq0=m.lq_h, flux0=m.flux_wb, pp0=m.pole_pairs, rs0=m.rs_ohm,
                   decouple=1.0 if cl.decoupling else 0.0, ts_cur=1.0 / cl.rate_hz,
                   h_sub=1.0 / sim.substep_hz, n_cur=round(cl.rate_hz / sim.cycle_hz),
-                  n_sub=round(sim.substep_hz / cl.rate_hz), v_margin=0.0, fw=0.0)
+                  n_sub=round(sim.substep_hz / cl.rate_hz), v_margin=inv.voltage_margin,
+                  fw=1.0 if inv.field_weakening else 0.0)
 
 
 class Plant:

@@ -15,6 +15,7 @@ inverter:
   vdc_v: 750                # 800-V class; linear SVPWM limit is Vdc/sqrt(3)
   i_max_a: 250              # peak phase current, shared by every speed controller
   pwm_hz: 10000             # one PWM period of voltage delay
+  field_weakening: false    # the golden log predates the torque-mode inverter (id = 0, controllers clamped at +-I_max)
 current_loop:
   rate_hz: 10000            # the inverter firmware's dq current PI
   bandwidth_hz: 500

@@ -14,26 +14,22 @@ from hil.control.smdo import SlidingModeDisturbanceObserver
 from hil.errors import ConfigError
 from hil.analysis.metrics import compute_metrics
 from hil.app.sim import simulate
+from tests.unit.test_envelope import brute_force_envelope
 
 CFG = load_plant_config()
 RAD = 2 * math.pi / 60
 
 
 def envelope_rise_time(cfg=CFG) -> float:
-    """10->90 % of 0->3000 rpm at the torque envelope (I_max and Vdc/sqrt(3) at id = 0, steady-state dq
-    voltage equations), integrating J dw/dt = T_max(w) - B w with solve_ivp."""
-    m, inv = cfg.motor, cfg.inverter
-    vmax, imax, kt = inv.vdc_v / math.sqrt(3), inv.i_max_a, m.torque_constant
+    """10->90 % of 0->3000 rpm at the torque envelope (MTPA and field weakening inside I_max and Vdc/sqrt(3),
+    brute-force over the (id, iq) plane in tests/unit/test_envelope.py), integrating J dw/dt = T_max(w) - B w
+    with solve_ivp."""
     j, b = cfg.mechanics.inertia_kgm2, cfg.mechanics.friction_nms_per_rad
+    rpms = np.linspace(0.0, 3300.0, 67)
+    table = np.array([brute_force_envelope(cfg, r, n=601)[0] for r in rpms])
 
     def t_max(w: float) -> float:
-        we = m.pole_pairs * w
-        # (Rs iq + we flux)^2 + (we Lq iq)^2 = vmax^2  ->  largest iq the voltage allows
-        a = m.rs_ohm**2 + (we * m.lq_h) ** 2
-        bb = 2 * m.rs_ohm * we * m.flux_wb
-        c = (we * m.flux_wb) ** 2 - vmax**2
-        iq_v = (-bb + math.sqrt(bb * bb - 4 * a * c)) / (2 * a)
-        return kt * min(imax, iq_v)
+        return float(np.interp(w / RAD, rpms, table))
 
     def hit(frac: float):
         ev = lambda _t, y: y[0] - frac * 3000 * RAD  # noqa: E731

@@ -96,23 +96,23 @@ def test_steady_speed_under_constant_load() -> None:
     assert plant.torque_nm == pytest.approx(load + b * plant.speed_rad_s, rel=1e-5)
 
 
-def test_voltage_limit_caps_current_at_the_analytic_value() -> None:
-    cfg = with_changes(CFG, mechanics={"inertia_kgm2": 1e9})
+def test_voltage_limit_caps_current_on_the_voltage_circle() -> None:
+    # current mode (no field weakening), (id*, iq*) = (0, 250) at 3000 rpm: more than the voltage allows; the
+    # limiter scales the demand back along its direction, and the steady currents sit on the voltage circle
+    cfg = with_changes(CFG, mechanics={"inertia_kgm2": 1e9}, inverter={"field_weakening": False})
     plant = Plant(cfg)
     rpm = 3000.0
     plant.x[X_W] = rpm / RPM
-    for _ in range(200):
+    for _ in range(300):
         plant.step_cycle(250.0)
     we = M.pole_pairs * rpm / RPM
     vmax = cfg.inverter.vdc_v / math.sqrt(3)
-    # id = 0 steady state: (R iq + we flux)^2 + (we Lq iq)^2 = vmax^2
-    a = M.rs_ohm**2 + (we * M.lq_h) ** 2
-    b = 2 * M.rs_ohm * we * M.flux_wb
-    c = (we * M.flux_wb) ** 2 - vmax**2
-    iq_max = (-b + math.sqrt(b * b - 4 * a * c)) / (2 * a)
+    i_d, i_q = plant.i_d, plant.i_q
+    vd = M.rs_ohm * i_d - we * M.lq_h * i_q
+    vq = M.rs_ohm * i_q + we * (M.ld_h * i_d + M.flux_wb)
     assert plant.voltage_limited == 1.0
-    assert plant.i_q == pytest.approx(iq_max, rel=0.01)
-    assert abs(plant.i_d) < 1.0
+    assert math.hypot(vd, vq) == pytest.approx(vmax, rel=0.01)
+    assert 0.0 < i_q < 250.0
     assert math.hypot(plant.x[3], plant.x[4]) <= vmax * (1 + 1e-12)
 
 

@@ -63,8 +63,11 @@ def test_torque_envelope_facts_for_the_default_drive():
     assert math.hypot(we * m.lq_h * i, m.rs_ohm * i + we * m.flux_wb) == pytest.approx(inv.v_max, rel=1e-9)
     assert max_iq_a(corner * RAD_S_PER_RPM * 0.99, cfg) == i
     assert max_iq_a(corner * RAD_S_PER_RPM * 1.01, cfg) < i
-    # above the no-load speed no torque
-    assert max_torque_nm(inv.v_max / (m.pole_pairs * m.flux_wb) * 1.01, cfg) == 0.0
+    # above the no-load speed: no torque with id = 0, the field-weakening envelope with it (DESIGN.md 1b)
+    no_load = inv.v_max / (m.pole_pairs * m.flux_wb) * 1.01
+    assert max_torque_nm(no_load, cfg.model_copy(update={"inverter": inv.model_copy(
+        update={"field_weakening": False})})) == 0.0
+    assert max_torque_nm(8000.0 * RAD_S_PER_RPM, cfg) == pytest.approx(31.0, rel=0.02)
     # Table 1's rated point needs ~1390 V at id = 0 (DESIGN.md)
     assert vdc_needed_v(150.0, 3000.0, cfg) == pytest.approx(1390.0, abs=5.0)
 
