@@ -28,11 +28,13 @@ def nominal_model(plant: PlantConfig, load: str = "bench") -> NominalModel:
 
     m, inv = plant.motor, plant.inverter
     machine = MachineModel(m.rs_ohm, m.ld_h, m.lq_h, m.flux_wb, m.pole_pairs, inv.vdc_v, inv.voltage_margin)
-    return NominalModel(kt_nm_per_a=m.torque_constant,
-                        inertia_kgm2=plant.mechanics.inertia_kgm2 + load_model(load).reflected_inertia(plant),
-                        i_max_a=inv.i_max_a,
-                        ts_s=1.0 / plant.simulation.cycle_hz,
-                        machine=machine if inv.field_weakening else None)
+    model = NominalModel(kt_nm_per_a=m.torque_constant,
+                         inertia_kgm2=plant.mechanics.inertia_kgm2 + load_model(load).reflected_inertia(plant),
+                         i_max_a=inv.i_max_a,
+                         ts_s=1.0 / plant.simulation.cycle_hz,
+                         machine=machine if inv.field_weakening else None)
+    model.iq_limits(0.0)  # load (or compile) the envelope's numba code now, not in the first control step
+    return model
 
 
 def make_controller(name: str, gains: GainSet, model: NominalModel) -> SpeedController:
