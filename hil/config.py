@@ -255,7 +255,9 @@ class Scenario(_Frozen):
     duration_s: float = Field(ge=1.0 / CAN_CYCLE_HZ, le=3600)  # at least one CAN cycle
     load: str = "bench"  # a registered load model (hil.plant.loads): bench, vehicle, ...
     load_params: dict[str, float] = {}  # overrides of the load model's parameter group, by field name
-    speed_ref: tuple[SpeedPoint, ...] = Field(min_length=1)
+    speed_ref: tuple[SpeedPoint, ...] = ()
+    cycle: str | None = None  # a drive cycle (config/cycles/NAME.csv, or wltc): the VCU requests its speed
+    cycle_preview_s: float = Field(0.0, ge=0, le=2)  # the driver robot looks this far ahead
     load_torque: tuple[LoadPoint, ...] = ()
     grade: tuple[GradePoint, ...] = ()
     params: tuple[ParamEvent, ...] = ()
@@ -272,6 +274,11 @@ class Scenario(_Frozen):
             if times and times[-1] > self.duration_s:
                 raise ValueError(f"{key}: event at t={times[-1]} s is after duration_s={self.duration_s}")
         from hil.plant.loads import load_names  # the registry lives with the physics
+
+        if not self.speed_ref and self.cycle is None:
+            raise ValueError("speed_ref: a scenario needs speed references or a cycle")
+        if self.cycle is not None and (self.speed_ref or self.load != "vehicle"):
+            raise ValueError("cycle: a drive cycle replaces speed_ref and needs load: vehicle")
 
         if self.load not in load_names():
             raise ValueError(f"load: unknown load model {self.load!r} (known: {', '.join(load_names())})")

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hil.config import ParamEvent, Scenario
+from hil.config import ParamEvent, PlantConfig, Scenario
 
 
 def piecewise(points: Sequence[tuple[float, float, float]], t: np.ndarray, initial: float = 0.0) -> np.ndarray:
@@ -29,6 +29,17 @@ def piecewise(points: Sequence[tuple[float, float, float]], t: np.ndarray, initi
     return out
 
 
+def driver_robot(scenario: Scenario, t: np.ndarray, plant: PlantConfig | None) -> np.ndarray:
+    """The VCU's motor speed request [rpm] for a drive cycle: the cycle's vehicle speed ``cycle_preview_s``
+    ahead (feed-forward for the speed loop's lag), through the gear and the wheel radius."""
+    from hil.cycles import load_cycle, motor_rpm
+
+    if plant is None:
+        raise ValueError("a cycle scenario needs the plant configuration (gear, wheel radius)")
+    cycle = load_cycle(scenario.cycle, plant)
+    return motor_rpm(cycle.speed_at(t + scenario.cycle_preview_s), plant)
+
+
 @dataclass
 class Schedule:
     """Per-cycle inputs of a scenario at the cycle times t_k = k * cycle_s."""
@@ -42,7 +53,7 @@ class Schedule:
     param_events: dict[int, ParamEvent]
 
     @classmethod
-    def build(cls, scenario: Scenario, cycle_s: float) -> Schedule:
+    def build(cls, scenario: Scenario, cycle_s: float, plant: PlantConfig | None = None) -> Schedule:
         n = int(round(scenario.duration_s / cycle_s))
         t = np.arange(n) * cycle_s
         # event times are snapped to the cycle grid (round half up, tolerant of float noise)
@@ -50,6 +61,8 @@ class Schedule:
             return np.floor(x / cycle_s + 0.5 + 1e-9) * cycle_s
 
         ref = piecewise([(snap(p.t), p.rpm, p.ramp_s) for p in scenario.speed_ref], t)
+        if scenario.cycle is not None:
+            ref = driver_robot(scenario, t, plant)
         load = piecewise([(snap(p.t), p.nm, p.ramp_s) for p in scenario.load_torque], t)
         grade = piecewise([(snap(p.t), p.pct, p.ramp_s) for p in scenario.grade], t)
         events = {int(np.floor(e.t / cycle_s + 0.5 + 1e-9)): e for e in scenario.params}

@@ -38,14 +38,20 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         out = Path(args.out)
         save(out / "signals.npz", signals, scenario=scenario.name, controller=args.controller,
              gains=gains_name)
+    result = {"scenario": scenario.name, "controller": args.controller, "gains": gains_name, "metrics": metrics}
+    if scenario.cycle is not None:
+        from hil.cycles import scenario_cycle_metrics
+
+        result["cycle"] = scenario_cycle_metrics(scenario, plant_cfg, signals)
     if args.json:
-        print_json({"scenario": scenario.name, "controller": args.controller, "gains": gains_name,
-                    "metrics": metrics, **({"reactions": react} if react else {})})
+        print_json({**result, **({"reactions": react} if react else {})})
     else:
         print(f"{scenario.name} / {args.controller} (gains: {gains_name}), in-process lock-step")
         print(format_metrics(metrics))
         for key, cycles in react.items():
             print(f"  {key.replace('_', ' '):24} {', '.join(map(str, cycles)) or '-'}")
+        if "cycle" in result:
+            print("  cycle: " + ", ".join(f"{k} {v}" for k, v in result["cycle"].items()))
         if args.out:
             print(f"signals: {Path(args.out) / 'signals.npz'}")
     return EXIT_OK

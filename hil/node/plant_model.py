@@ -45,7 +45,7 @@ class PlantModel:
         self.cfg = cfg
         self.scenario = scenario
         self.plant = Plant(cfg, scenario.load, scenario.load_params)
-        self.schedule = Schedule.build(scenario, 1.0 / cfg.simulation.cycle_hz)
+        self.schedule = Schedule.build(scenario, 1.0 / cfg.simulation.cycle_hz, cfg)
         self.iq_cmd = 0.0
         self.id_cmd = 0.0
         self.enabled = True
