@@ -46,29 +46,31 @@ from bench_rt import write_scenario  # noqa: E402
 TIMEOUT_S = 600.0
 
 
-def _cpu_of(proc: subprocess.Popen[bytes]) -> float:
-    """Wait for ``proc`` and return its CPU seconds (user + system); fails on a non-zero exit."""
+def _cpu_of(proc: subprocess.Popen[bytes]) -> tuple[float, float]:
+    """Wait for ``proc`` and return its CPU seconds (user, system)."""
     deadline = time.monotonic() + TIMEOUT_S
     while True:
         pid, status, ru = os.wait4(proc.pid, os.WNOHANG)
         if pid:
             proc.returncode = os.waitstatus_to_exitcode(status)
-            return ru.ru_utime + ru.ru_stime
+            return ru.ru_utime, ru.ru_stime
         if time.monotonic() > deadline:
             proc.kill()
             raise HilError(f"{proc.args[2]} did not finish within {TIMEOUT_S:g} s")
         time.sleep(0.01)
 
 
-def run_pair(scenario: Path, out: Path, args: argparse.Namespace) -> tuple[float, float, int]:
-    """(plant CPU s, ctrl CPU s, cycles) of one lock-step run of ``scenario``."""
+def run_pair(scenario: Path, out: Path, args: argparse.Namespace) -> tuple[tuple[float, float],
+                                                                          tuple[float, float], int]:
+    """((plant user, system CPU s), (ctrl ...), cycles) of one lock-step run of ``scenario``."""
     import json
 
     bus = choose_bus(args.bus)
     common = ["--bus", bus, "--lockstep", "--no-rt", "--quiet"] + (["--fd"] if args.fd else [])
     py = [sys.executable, "-m"]
     ctrl_cmd = py + ["hil.cli.ctrl", *common, "--controller", args.controller, "--stats", str(out / "ctrl.json")]
-    plant_cmd = py + ["hil.cli.plant", *common, "--scenario", str(scenario), "--stats", str(out / "plant.json")]
+    plant_cmd = py + ["hil.cli.plant", *common, "--scenario", str(scenario), "--stats",
+                               str(out / "plant.json"), "--wait-peer", "600"]
     if args.can_log:
         plant_cmd += ["--can-log", str(out / "bus.log")]
     if args.rrd:
@@ -104,7 +106,10 @@ def main(argv: list[str] | None = None) -> int:
     if not 0 < args.short < args.long or args.repeat < 1:
         print("error: need 0 < --short < --long and --repeat >= 1", file=sys.stderr)
         return 2
-    plant_us, ctrl_us = [], []
+    unit, nd = "us/cycle", 1
+    plant_us: list[float] = []
+    ctrl_us: list[float] = []
+    sys_share: list[float] = []
     try:
         with tempfile.TemporaryDirectory(prefix="bench_cycle-") as tmp:
             base = Path(tmp)
@@ -117,16 +122,21 @@ def main(argv: list[str] | None = None) -> int:
                     out.mkdir()
                     runs.append(run_pair(scen, out, args))
                 (p0, c0, n0), (p1, c1, n1) = runs
-                plant_us.append(1e6 * (p1 - p0) / (n1 - n0))
-                ctrl_us.append(1e6 * (c1 - c0) / (n1 - n0))
-                print(f"repeat {i + 1}: plant {plant_us[-1]:.1f} us/cycle, ctrl {ctrl_us[-1]:.1f} us/cycle "
-                      f"({n1 - n0} cycles; loadavg {open('/proc/loadavg').read().split()[0]})", flush=True)
+                dn = n1 - n0
+                plant_us.append(1e6 * (sum(p1) - sum(p0)) / dn)
+                ctrl_us.append(1e6 * (sum(c1) - sum(c0)) / dn)
+                system = 1e6 * (p1[1] - p0[1] + c1[1] - c0[1]) / dn
+                sys_share.append(100.0 * system / (plant_us[-1] + ctrl_us[-1]))
+                print(f"repeat {i + 1}: plant {plant_us[-1]:.{nd}f} {unit}, ctrl {ctrl_us[-1]:.{nd}f} {unit}, "
+                      f"{sys_share[-1]:.0f} % of it in the kernel ({dn} cycles; loadavg "
+                      f"{open('/proc/loadavg').read().split()[0]})", flush=True)
     except HilError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    print(f"median of {args.repeat}: plant {statistics.median(plant_us):.1f} us/cycle, "
-          f"ctrl {statistics.median(ctrl_us):.1f} us/cycle, both {statistics.median(plant_us) + statistics.median(ctrl_us):.1f}"
-          f" (CPU time, lock-step, {args.controller}, {'CAN FD' if args.fd else 'classical CAN'}"
+    what = "CPU time"
+    print(f"median of {args.repeat}: plant {statistics.median(plant_us):.{nd}f} {unit}, "
+          f"ctrl {statistics.median(ctrl_us):.{nd}f} {unit} ({statistics.median(sys_share):.0f} % in the kernel)"
+          f" ({what}, lock-step, {args.controller}, {'CAN FD' if args.fd else 'classical CAN'}"
           f"{', CAN log' if args.can_log else ''}); /proc/loadavg {open('/proc/loadavg').read().strip()}")
     return 0
 

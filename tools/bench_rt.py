@@ -40,7 +40,8 @@ Figures per run (µs; cells are p50/p99/p99.9/max):
   itself up or writes its outputs; that total is in the JSON as ``ctrl_status_misses_total``;
 - ``stale %``: cycles without a fresh command when the plant advanced = ``stale_command_cycles / cycles``;
 - ``bus %``: ``bus_load_pct`` (worst-case frame times of both nodes at the DBC's bit rates over the simulated time);
-- ``cmp``: plant / ctrl per-cycle compute p50/p99 (diagnostic), ``steal %``: host steal time on the loop's
+- ``cmp``: plant / ctrl per-cycle compute p50/p99 (wall, wake -> done), ``plant CPU``: the plant thread's
+  CPU time in that window (``time.thread_time``: without hil-ctrl's preemption), ``steal %``: host steal time on the loop's
   CPU during the run (``/proc/stat``), the VM pauses that set the tail;
 - ``other CPU %``: CPU used during the run by anything that is not this run (all CPUs' busy time minus the
   CPU of this process and its reaped descendants: daemons, recorders, spinners), in % of one CPU. Other work
@@ -53,8 +54,11 @@ Figures per run (µs; cells are p50/p99/p99.9/max):
 
 With ``--repeat R`` each cell is the median over the R runs of that figure, and a spread table gives
 min-max over the runs. Acceptance targets, checked on the ``rt`` variant (median over repeats; the worst
-repeat is printed too): p99 wake lateness <= 100 µs, p99 round trip <= 500 µs, at most 0.1 % of cycles
-without a fresh command. ``--strict`` exits 1 when a target is missed.
+repeat is printed too): p99 wake lateness <= 100 µs and issue 10 item 7's: p99 plant compute <= 150 µs,
+<= 10 plant deadline misses and <= 5 cycles without a fresh command per 100 000 cycles, p99 round trip
+<= 250 µs. ``--strict`` exits 1 when a target is missed. The plant compute is wall time from wake to done:
+on the shared CPU it holds hil-ctrl's handling of the feedback (hil-ctrl preempts at a higher priority);
+``plant CPU`` is the plant thread's own CPU time in the same window (``compute_cpu_us``).
 
 Output: a markdown table, the spread table (R > 1), the PASS/FAIL lines, and one JSON line per variant
 (``{"variant", "seconds", "runs", "median", "spread", "per_run"}``; ``spread`` only when R > 1). With
@@ -123,10 +127,12 @@ VARIANTS: dict[str, dict[str, Any]] = {
 }
 DEFAULT_VARIANTS = "no-rt,rt-no-keep-awake,rt"
 TARGET_VARIANT = "rt"
-TARGETS = (  # (label, figure key, limit, unit)
+TARGETS = (  # (label, figure key, limit, unit): issue 10, item 7 (and the wake lateness of issue 6)
     ("p99 wake lateness", "wake_p99", 100.0, "us"),
-    ("p99 round trip", "rt_p99", 500.0, "us"),
-    ("cycles without a fresh command", "stale_pct", 0.1, "%"),
+    ("p99 plant compute (wake -> done, wall)", "pcmp_p99", 150.0, "us"),
+    ("plant deadline misses", "plant_misses_per_100k", 10.0, "per 100 000 cycles"),
+    ("cycles without a fresh command", "stale_per_100k", 5.0, "per 100 000 cycles"),
+    ("p99 round trip", "rt_p99", 250.0, "us"),
 )
 PCTS = ("p50", "p99", "p99_9", "max")
 MCU_STATUS_ID = 0x210
@@ -344,6 +350,10 @@ def _figures(result: dict[str, Any], out: Path, steal: float, wall: float) -> di
     fig["stale"] = stale
     fig["stale_pct"] = 100.0 * stale / cycles if cycles else math.nan
     fig["plant_misses"] = int(pstats.get("deadline_misses", 0))
+    fig["plant_misses_per_100k"] = 1e5 * fig["plant_misses"] / cycles if cycles else math.nan
+    fig["stale_per_100k"] = 1e5 * stale / cycles if cycles else math.nan
+    cpu = pstats.get("compute_cpu_us") or {}
+    fig["pcpu_p50"], fig["pcpu_p99"] = (float(cpu.get(p, math.nan)) for p in ("p50", "p99"))
     log = analyse_can_log(out / "bus.log")
     fig["ctrl_misses"] = log.get("ctrl_misses", math.nan)
     for p in PCTS:
@@ -416,8 +426,9 @@ def summarise(runs: list[dict[str, Any]]) -> tuple[dict[str, float], dict[str, t
 HEAD = ("| variant | s × runs | wake p50/p99/p99.9/max | round trip p50/p99/p99.9/max | "
         "at socket p50/p99/p99.9/max | "
         "ctrl late p50/p99/p99.9/max | misses plant/ctrl | stale % | bus % | cmp plant/ctrl p50/p99 | "
+        "plant CPU p50/p99 | "
         "steal % | other CPU % · foreign RT |")
-SEP = "|" + "---|" * 12
+SEP = "|" + "---|" * 13
 
 
 def table_row(name: str, seconds: float, n: int, m: dict[str, float]) -> str:
@@ -426,6 +437,7 @@ def table_row(name: str, seconds: float, n: int, m: dict[str, float]) -> str:
             f"{_f(m['plant_misses'])}/{_f(m['ctrl_misses'])} | {_f(m['stale_pct'], 3)} | "
             f"{_f(m['bus_pct'], 1)} | "
             f"{_f(m['pcmp_p50'])}/{_f(m['pcmp_p99'])} · {_f(m['ccmp_p50'])}/{_f(m['ccmp_p99'])} | "
+            f"{_f(m['pcpu_p50'])}/{_f(m['pcpu_p99'])} | "
             f"{_f(m['steal_pct'], 2)} | {_f(m['other_cpu_pct'])} · {_f(m['foreign_rt_tasks'])} |")
 
 
@@ -459,7 +471,7 @@ def check_targets(results: dict[str, list[dict[str, Any]]]) -> tuple[list[str], 
         v, worst = med[key], spr[key][1]
         passed = not math.isnan(v) and v <= limit
         ok &= passed
-        nd = 3 if unit == "%" else 0
+        nd = 3 if unit == "%" else (1 if "per" in unit else 0)
         lines.append(f"{'PASS' if passed else 'FAIL'}  {label} <= {limit:g} {unit}: {_f(v, nd)} {unit} "
                      f"(median of {len(runs)}; worst run {_f(worst, nd)})")
     return lines, ok

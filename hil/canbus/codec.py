@@ -357,16 +357,15 @@ class Codec:
         For producers whose quantities may exceed a frame's range (timing, counts, estimates). NaN and
         unknown keys pass through unchanged (encode then rejects them).
         """
-        info = self._info(msg_name)
         out = dict(values)
-        for k, v in values.items():
-            s = info.sig_by_name.get(k)
-            if s is None or isinstance(v, str):
+        for name, lo, hi in self._info(msg_name).bounds:
+            v = out.get(name)
+            if v is None or type(v) is str:
                 continue
-            if s.minimum is not None and v < s.minimum:
-                out[k] = s.minimum
-            elif s.maximum is not None and v > s.maximum:
-                out[k] = s.maximum
+            if v < lo:
+                out[name] = lo
+            elif v > hi:
+                out[name] = hi
         return out
 
 

@@ -116,6 +116,9 @@ class MessageInfo:
                     raise DbcError(f"{where}: signal {s.name} range {s.range_text()} does not fit its "
                                    f"raw range [{s.raw_min}, {s.raw_max}]")
 
+        #: (name, minimum, maximum) of every payload signal, for Codec.clamp (no bound: +-inf, never hit)
+        self.bounds = tuple((x.name, -math.inf if x.minimum is None else x.minimum,
+                             math.inf if x.maximum is None else x.maximum) for x in self.sigs)
         self._raw_plan = tuple((x.name, x.kind, x.scale, x.offset, x.lo, x.hi, x) for x in self.sigs)
         self._n = len(self.sigs)
         packable = (not msg.is_multiplexed() and all(

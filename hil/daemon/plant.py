@@ -172,6 +172,7 @@ class PlantDaemon(DaemonBase):
         return {"scenario": self.scenario.name, **self.node.stats(),
                 "loop_lateness_us": loop.lateness.to_dict() if loop else None,
                 "compute_us": loop.compute.to_dict() if loop else None,
+                "compute_cpu_us": loop.compute_cpu.to_dict() if loop else None,
                 "round_trip_us": self.round_trip.to_dict(),
                 "round_trip_handled_us": self.round_trip_handled.to_dict(),
                 "frame_age_us": self.frame_age.to_dict(), "deadline_misses": loop.misses if loop else 0,

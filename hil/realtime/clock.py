@@ -136,8 +136,11 @@ class DeadlineLoop:
     """A periodic loop on absolute deadlines ``t0 + k * period_s``; skips missed slots, measures itself.
 
     ``start`` is ``t0``; by default it is ``clock.now()`` at the first :meth:`wait`, which then returns at
-    once with ``k = 0``. Statistics, in µs: ``lateness`` (wake lateness of every tick) and ``compute`` (time
-    from wake to :meth:`mark_done`); ``misses`` counts skipped slots, ``ticks`` the ticks returned.
+    once with ``k = 0``. Statistics, in µs: ``lateness`` (wake lateness of every tick), ``compute`` (time
+    from wake to :meth:`mark_done` on the loop's clock) and ``compute_cpu`` (the calling thread's CPU time
+    in the same window, :func:`time.thread_time`: what the loop itself used, without the time other
+    threads or processes ran on its CPU meanwhile); ``misses`` counts skipped slots, ``ticks`` the ticks
+    returned.
     ``stats_capacity`` is the number of samples each :class:`~hil.realtime.stats.LatencyStats` keeps exactly.
     """
 
@@ -164,8 +167,10 @@ class DeadlineLoop:
         self.ticks = 0
         self.lateness = LatencyStats(stats_capacity)
         self.compute = LatencyStats(stats_capacity)
+        self.compute_cpu = LatencyStats(stats_capacity)
         self._next_k = 0
         self._woke = math.nan
+        self._woke_cpu = 0.0
 
     def deadline(self, k: int) -> float:
         """Deadline of slot ``k``: ``t0 + k * period_s`` (by default ``t0`` is set by the first wait)."""
@@ -198,6 +203,7 @@ class DeadlineLoop:
         clock.sleep_until(deadline)
         woke = clock.now()
         self._woke = woke
+        self._woke_cpu = time.thread_time()
         self._next_k = k + 1
         self.ticks += 1
         lateness = woke - deadline
@@ -223,6 +229,7 @@ class DeadlineLoop:
         if math.isnan(dt):
             raise RuntimeError("mark_done() before the first wait()")
         self.compute.add(dt * 1e6)
+        self.compute_cpu.add((time.thread_time() - self._woke_cpu) * 1e6)
         return dt
 
     def summary(self) -> dict[str, object]:
@@ -232,4 +239,5 @@ class DeadlineLoop:
             "misses": self.misses,
             "lateness_us": self.lateness.to_dict(),
             "compute_us": self.compute.to_dict(),
+            "compute_cpu_us": self.compute_cpu.to_dict(),
         }

@@ -354,3 +354,19 @@ def test_catch_up_moves_a_late_wake_to_the_clock_slot_and_counts_the_misses() ->
     assert late.k == 6 and loop.misses == 5
     nxt = loop.wait()
     assert nxt.k == 7 and nxt.skipped == 0
+
+
+def test_compute_cpu_counts_the_threads_own_cpu_not_time_it_waited() -> None:
+    loop = DeadlineLoop(0.001, SimClock())
+    loop.wait()
+    t0 = time.thread_time()
+    while time.thread_time() - t0 < 0.002:  # 2 ms of this thread's CPU
+        pass
+    loop.mark_done()
+    loop.wait()
+    time.sleep(0.005)  # 5 ms off the CPU: wall time, no CPU time
+    loop.mark_done()
+    burned, slept = loop.compute_cpu.samples()
+    assert 1900.0 <= burned < 50_000.0
+    assert slept < 1000.0
+    assert "compute_cpu_us" in loop.summary()
