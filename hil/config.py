@@ -12,7 +12,8 @@ from pathlib import Path
 from typing import Any, Literal, TypeVar
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_serializer, model_validator
+from pydantic_core import PydanticCustomError
 
 from hil.errors import ConfigError
 
@@ -141,34 +142,59 @@ class PlantConfig(_Frozen):
 
 
 # ---------------------------------------------------------------------------------------- controllers
-class PiGains(_Frozen):
-    kp: float = Field(gt=0)  # A per rad/s
-    ki: float = Field(ge=0)  # A per rad
-
-
-class SmcGains(_Frozen):
-    """Integral sliding surface s = e + c*int(e); iq* = (c*e + k1*s)/a0 + k3*sw(s/phi) [+ d_hat/a0]."""
-
-    c: float = Field(ge=0)  # 1/s, integral weight of the surface
-    k1: float = Field(ge=0)  # 1/s, proportional reaching law
-    k3: float = Field(ge=0)  # A, switching gain
-    phi: float = Field(gt=0)  # rad/s, boundary layer (smc-sat, smc-smdo)
-
-
-class ObserverGains(_Frozen):
-    """SMDO: l1 = 2*wo*phi0, l2 = wo^2*phi0 (see README)."""
-
-    omega_o: float = Field(gt=0)  # rad/s, observer bandwidth
-    phi0: float = Field(gt=0)  # rad/s, observer boundary layer
-
-
 class GainSet(_Frozen):
+    """One named gain set: a ``description`` and one group per controller, keyed by its registered name
+    (``pi: {kp: .., ki: ..}``), each validated by that controller's own gain model
+    (:attr:`hil.control.registry.ControllerSpec.gains`). A set need not name every controller; using one
+    it does not name is an error then (:meth:`of`)."""
+
     description: str = ""
-    pi: PiGains
-    smc_sign: SmcGains = Field(alias="smc-sign")
-    smc_sat: SmcGains = Field(alias="smc-sat")
-    smc_smdo: SmcGains = Field(alias="smc-smdo")
-    observer: ObserverGains
+    groups: dict[str, Any] = Field(default_factory=dict)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _groups_by_controller(cls, data: Any) -> Any:
+        if not isinstance(data, dict) or "groups" in data:
+            return data
+        from hil.control import registry
+
+        groups = {}
+        for name, raw in data.items():
+            if name == "description":
+                continue
+            if name not in registry.names():
+                raise PydanticCustomError("unknown_controller", "{name}: unknown controller (known: {known})",
+                                          {"name": name, "known": ", ".join(registry.names())})
+            try:
+                groups[name] = registry.get(name).gains.model_validate(raw)
+            except ValidationError as exc:
+                first = exc.errors()[0]
+                loc = ".".join(str(p) for p in (name, *first["loc"]))
+                got = "" if isinstance(first.get("input"), (dict, list)) else f" (got {first.get('input')!r})"
+                raise PydanticCustomError("gains", "{loc}: {msg}{got}",
+                                          {"loc": loc, "msg": first["msg"], "got": got}) from None
+        return {"description": data.get("description", ""), "groups": groups}
+
+    @model_serializer(mode="plain")
+    def _flat(self) -> dict[str, Any]:
+        """The YAML layout back (``description`` and one mapping per controller)."""
+        return {"description": self.description, **{k: v.model_dump() for k, v in self.groups.items()}}
+
+    def of(self, controller: str) -> Any:
+        """The validated gain group of ``controller``; a ConfigError if this set has none."""
+        try:
+            return self.groups[controller]
+        except KeyError:
+            raise ConfigError(f"the gain set has no gains for controller {controller!r} "
+                              f"(it has: {', '.join(self.groups) or 'none'})") from None
+
+    def replaced(self, **groups: Any) -> GainSet:
+        """A copy with the groups of the given controllers (names with ``_`` for ``-``) replaced by new
+        values (mappings or gain models), validated."""
+        data = self.model_dump()
+        for key, value in groups.items():
+            data[key.replace("_", "-")] = value.model_dump() if isinstance(value, BaseModel) else value
+        return GainSet.model_validate(data)
 
 
 class GainsFile(_Frozen):

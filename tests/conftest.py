@@ -16,6 +16,12 @@ from collections.abc import Callable
 
 import pytest
 
+from hil.control import controller_names
+
+#: the tests' parametrisation over controllers: the registry's built-in ones (read before any test
+#: registers a plugin controller of its own)
+CONTROLLERS = controller_names()
+
 BUS_ENV = "HIL_TEST_BUS"
 PORT_RANGE = (40000, 49999)
 

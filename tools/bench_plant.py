@@ -271,8 +271,8 @@ def c_loop(cycles: int, repeats: int, workdir: Path) -> tuple[float, float, list
 # ------------------------------------------------------------------------------------ simulate RTF
 def simulate_rtf(repeat: int) -> dict[str, tuple[float, float, float, str]]:
     from hil.config import gain_set, load_plant_config, load_scenario
-    from hil.control import CONTROLLERS
     from hil.app.report import default_quantisers
+    from hil.control import controller_names
     from hil.app.sim import simulate
 
     cfg = load_plant_config()
@@ -280,7 +280,7 @@ def simulate_rtf(repeat: int) -> dict[str, tuple[float, float, float, str]]:
     sc = load_scenario("paper-load-step")
     q, label = default_quantisers()
     out = {}
-    for name in CONTROLLERS:
+    for name in controller_names():
         simulate(sc, name, gains, cfg, q)  # warm-up (caches, first allocations)
         walls = []
         for _ in range(repeat):

@@ -58,7 +58,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from hil.config import DEFAULT_GAINS_CONFIG, GainSet, gain_set, load_plant_config, load_scenario  # noqa: E402
-from hil.control import CONTROLLERS, has_observer, nominal_model  # noqa: E402
+from hil.control import controller_names, has_observer, nominal_model  # noqa: E402
 from hil.analysis.linear import worst_ms  # noqa: E402
 from hil.analysis.metrics import compute_metrics  # noqa: E402
 from hil.app.report import default_quantisers, envelope_rise_time_s  # noqa: E402
@@ -75,11 +75,8 @@ PAPER_PI_RECOVERY_S = 0.31
 
 
 def with_gains(base: GainSet, **groups: dict) -> GainSet:
-    """A copy of ``base`` with the given groups (``pi``, ``smc-sat``, ``observer``...) replaced."""
-    data = base.model_dump(by_alias=True)
-    for key, val in groups.items():
-        data[key.replace("_", "-") if key != "observer" else key] = val
-    return GainSet.model_validate(data)
+    """A copy of ``base`` with the given controllers' groups (``pi``, ``smc-sat``...) replaced."""
+    return base.replaced(**groups)
 
 
 @dataclass
@@ -240,10 +237,9 @@ class Tuner:
         return {"c": c, "k1": self.a0 * (h - g), "k3": g * phi, "phi": phi}
 
     def tune_smc(self, name: str) -> Result:
-        key = {"smc-sat": "smc-sat", "smc-sign": "smc-sign", "smc-smdo": "smc-smdo"}[name]
         frac0 = 0.0 if name == "smc-sign" else 0.5
         phi_lin = 1000.0  # a layer wider than any error: the linear loop
-        obs_lin = {"omega_o": 0.0, "phi0": 1000.0}
+        obs_lin = {"phi0": 1000.0}
 
         def family(shape):
             c, wo = shape if isinstance(shape, tuple) else (shape, None)
@@ -252,10 +248,9 @@ class Tuner:
                 grp = self._smc_group(c, h, frac0, phi_lin)
                 if name == "smc-sign":
                     grp["k3"] = 0.0
-                groups = {key: grp}
                 if wo is not None:
-                    groups["observer"] = {**obs_lin, "omega_o": wo}
-                return with_gains(self.base, **groups)
+                    grp.update(obs_lin, omega_o=wo)
+                return with_gains(self.base, **{name: grp})
             return make
 
         if name == "smc-smdo":
@@ -299,7 +294,7 @@ class Tuner:
                     if groups[name]["k3"] > self.model.i_max_a:
                         continue  # a switching gain beyond the current limit only saturates
                     if wo is not None:
-                        groups["observer"] = {"omega_o": wo, "phi0": phi0}
+                        groups[name].update(omega_o=wo, phi0=phi0)
                     note = f"k3/phi share {frac} phi={phi}" + (f" phi0={phi0}" if phi0 else "")
                     r = self.evaluate(name, with_gains(lin.gains, **groups), note=note)
                     r.extra.update(lin.extra, frac=frac, phi=phi, phi0=phi0)
@@ -373,11 +368,10 @@ def rounded(x: float, sig: int = 4) -> float:
 
 
 def gains_lines(g: GainSet) -> dict[str, str]:
-    """The flow-mapping text of each group of a gain set, values rounded to 4 significant digits."""
+    """The flow-mapping text of each controller's group of a gain set, values rounded to 4 digits."""
     def grp(d: dict) -> str:
         return "{" + ", ".join(f"{k}: {rounded(v)}" for k, v in d.items()) + "}"
-    d = g.model_dump(by_alias=True)
-    return {k: grp(d[k]) for k in ("pi", "smc-sign", "smc-sat", "smc-smdo", "observer")}
+    return {name: grp(gains.model_dump()) for name, gains in g.groups.items()}
 
 
 def write_set(path: Path, set_name: str, g: GainSet) -> None:
@@ -388,17 +382,20 @@ def write_set(path: Path, set_name: str, g: GainSet) -> None:
     end = next((i for i in range(start + 1, len(lines)) if re.match(r"^  \S", lines[i])), len(lines))
     new = gains_lines(g)
     for i in range(start + 1, end):
-        m = re.match(r"^(    )([a-z-]+): \{.*\}(\s*)$", lines[i])
+        m = re.match(r"^(    )([a-z0-9-]+): \{.*\}(\s*)$", lines[i])
         if m and m.group(2) in new:
             lines[i] = f"{m.group(1)}{m.group(2)}: {new[m.group(2)]}{m.group(3)}"
     path.write_text("".join(lines), encoding="utf-8")
 
 
 def rounded_set(g: GainSet) -> GainSet:
-    d = g.model_dump(by_alias=True)
-    for k in ("pi", "smc-sign", "smc-sat", "smc-smdo", "observer"):
-        d[k] = {kk: rounded(v) for kk, v in d[k].items()}
-    return GainSet.model_validate(d)
+    return g.replaced(**{name: {k: rounded(v) for k, v in gains.model_dump().items()}
+                         for name, gains in g.groups.items()})
+
+
+#: the controllers this tool has a tuning strategy for (a registered controller without one is skipped
+#: by the search but still evaluated in both sets when the gain file has it)
+TUNED = ("pi", "smc-sign", "smc-sat", "smc-smdo")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -406,8 +403,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--write", action="store_true", help="write the result into config/controllers.yaml")
     ap.add_argument("--paper", action="store_true", help="also calibrate the paper set's PI")
     ap.add_argument("--budget", type=float, default=900.0, help="time budget in seconds (default 900)")
-    ap.add_argument("--only", default=",".join(CONTROLLERS), help="controllers to tune (comma separated)")
+    ap.add_argument("--only", default=",".join(TUNED), help="controllers to tune (comma separated; "
+                    f"default and known to this tool: {', '.join(TUNED)})")
     args = ap.parse_args(argv)
+    unknown = [n for n in args.only.split(",") if n not in TUNED]
+    if unknown:
+        ap.error(f"--only: no tuning strategy here for {', '.join(unknown)} (known: {', '.join(TUNED)})")
 
     tuner = Tuner(args.budget)
     tuner.log(f"quantisation: {tuner.q_label}; torque-envelope rise-time limit {tuner.rise_limit:.4f} s; "
@@ -417,15 +418,13 @@ def main(argv: list[str] | None = None) -> int:
         tuner.log(f"== {name}")
         chosen[name] = tuner.tune_pi() if name == "pi" else tuner.tune_smc(name)
 
-    # assemble the fair set: each controller's own group from its winner (smc-smdo brings the observer)
+    # assemble the fair set: each controller's own group from its winner
     fair = tuner.base
     for name, r in chosen.items():
-        groups = {name: r.gains.model_dump(by_alias=True)[name]}
-        if name == "smc-smdo":
-            groups["observer"] = r.gains.model_dump(by_alias=True)["observer"]
-        fair = with_gains(fair, **groups)
+        fair = with_gains(fair, **{name: r.gains.of(name)})
     fair = rounded_set(fair)
-    final = {name: tuner.evaluate(name, fair) for name in CONTROLLERS}
+    evaluated = [n for n in controller_names() if n in fair.groups]
+    final = {name: tuner.evaluate(name, fair) for name in evaluated}
     if "smc-sign" in final:
         final["smc-sign"].note = "Ms of the linear part (k3 dropped)"
 
@@ -434,7 +433,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.paper:
         paper_res["pi"] = tuner.calibrate_paper_pi(paper)
         paper = rounded_set(paper_res["pi"].gains)
-    for name in CONTROLLERS:
+    for name in evaluated:
         paper_res[name] = tuner.evaluate(name, paper)
 
     print()
@@ -445,9 +444,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{'controller':10s} {'gains':58s} {'Ms':>6s} {'drop rpm':>9s} {'rec s':>7s} {'rise s':>7s} "
               f"{'os %':>6s} {'ripple A':>8s}")
         lines = gains_lines(g)
-        for name in CONTROLLERS:
+        for name in evaluated:
             r = res[name]
-            gl = lines[name] + (" obs " + lines["observer"] if name == "smc-smdo" else "")
+            gl = lines[name]
             print(f"{name:10s} {gl:58s} {r.ms:6.3f} {fmt(r.drop, '9.2f')} {fmt(r.recovery, '7.3f')} "
                   f"{fmt(r.rise, '7.3f')} {fmt(r.overshoot, '6.2f')} {fmt(r.ripple, '8.2f')}")
     if args.write:

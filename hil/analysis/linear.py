@@ -200,20 +200,12 @@ def smc_ss(c: float, k1: float, g_sw: float, a0: float, ts: float,
 
 def controller_model(name: str, gains: GainSet, model: NominalModel, *,
                      sign_gain: float = 0.0) -> DiscreteSS:
-    """The linearised controller ``name`` of a gain set (see the module docstring)."""
-    ts, a0 = model.ts_s, model.a0
-    if name == "pi":
-        return pi_ss(gains.pi.kp, gains.pi.ki, ts)
-    if name == "smc-sign":
-        g = gains.smc_sign
-        return smc_ss(g.c, g.k1, sign_gain, a0, ts)
-    if name == "smc-sat":
-        g = gains.smc_sat
-        return smc_ss(g.c, g.k1, g.k3 / g.phi, a0, ts)
-    if name == "smc-smdo":
-        g = gains.smc_smdo
-        return smc_ss(g.c, g.k1, g.k3 / g.phi, a0, ts, omega_o=gains.observer.omega_o)
-    raise ValueError(f"unknown controller {name!r}")
+    """The linearised controller ``name`` of a gain set: its registered ``linearise`` (the module docstring
+    says what the built-in ones model; :mod:`hil.control.registry`)."""
+    from hil.control import registry
+
+    spec = registry.get(name)
+    return spec.linearise(gains.of(name), model, sign_gain)
 
 
 # ------------------------------------------------------------------------------------------------ loop
@@ -343,9 +335,12 @@ def worst_ms(name: str, gains: GainSet, cfg: PlantConfig, *, current: str = "exa
              sign_gain: float = 0.0, n: int = 4000) -> float:
     """The larger Ms of the loop broken at the plant input and at the measured speed.
 
-    For PI and SMC (no iq feedback) the two coincide; for SMC-SMDO the speed break is usually the
-    larger. The fair gain set bounds this value.
+    For PI and SMC (no iq feedback) the two coincide, so only a controller with an observer (which feeds
+    back the measured iq) is broken at the speed too; for SMC-SMDO the speed break is usually the larger.
+    The fair gain set bounds this value.
     """
+    from hil.control import has_observer
+
     vals = [loop(name, gains, cfg, break_at=b, current=current, sign_gain=sign_gain).ms(n)[0]
-            for b in (("input", "speed") if name == "smc-smdo" else ("input",))]
+            for b in (("input", "speed") if has_observer(name) else ("input",))]
     return max(vals)

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from hil.config import PlantConfig
-from hil.control import has_observer
+from hil.control import controller_names, get, has_observer
 
 RAD_S_PER_RPM = math.pi / 30.0
 
@@ -127,8 +127,6 @@ def default_quantisers() -> tuple[object, str]:
 # ------------------------------------------------------------------------------------------- report
 SETS = ("paper", "fair")
 SET_LABEL = {"paper": "paper-style", "fair": "fair (Ms <= 1.6)"}
-CTRL_LABEL = {"pi": "PI", "smc-sign": "SMC (sign)", "smc-sat": "SMC (sat)", "smc-smdo": "SMC-SMDO"}
-CTRL_COLOR = {"pi": "tab:blue", "smc-sign": "tab:orange", "smc-sat": "tab:green", "smc-smdo": "tab:red"}
 PAPER_TABLE2_FILE = "paper_table2.yaml"
 #: signals kept from each run for the figures (the rest is summarised by the metrics)
 FIGURE_SIGNALS = ("t", "speed", "speed_ref", "iq", "iq_ref", "d_hat", "d_true", "sliding", "load_torque")
@@ -155,10 +153,11 @@ FIGURES = (  # file, scenario, title, kind
 def load_paper_table2(path: Path | None = None) -> list[dict]:
     """The rows of ``config/paper_table2.yaml`` (None = paper value not known here)."""
     from hil.config import CONFIG_DIR, read_yaml
-    from hil.control import CONTROLLERS
-    from hil.errors import ConfigError
     from hil.analysis.metrics import METRIC_KEYS
+    from hil.control import controller_names
+    from hil.errors import ConfigError
 
+    known = controller_names()
     path = path or CONFIG_DIR / PAPER_TABLE2_FILE
     data = read_yaml(path)
     rows = data.get("rows") if isinstance(data, dict) else None
@@ -171,13 +170,13 @@ def load_paper_table2(path: Path | None = None) -> list[dict]:
             raise ConfigError(f"{where}.metric: expected one of {', '.join(METRIC_KEYS)}")
         paper = row.get("paper") or {}
         for name, val in paper.items():
-            if name not in CONTROLLERS:
+            if name not in known:
                 raise ConfigError(f"{where}.paper.{name}: unknown controller")
             if val is not None and not isinstance(val, (int, float)):
                 raise ConfigError(f"{where}.paper.{name}: expected a number or null, got {val!r}")
         out.append({"metric": row["metric"], "scenario": str(row.get("scenario", "")),
                     "label": str(row.get("label", row["metric"])), "unit": str(row.get("unit", "")),
-                    "paper": {c: paper.get(c) for c in CONTROLLERS}})
+                    "paper": {c: paper.get(c) for c in known}})
     return out
 
 
@@ -188,23 +187,24 @@ def _quantisers() -> tuple[object, str]:
     return default_quantisers()
 
 
-def _context() -> tuple[PlantConfig, dict, object, str]:
+def _context(gains_file: Path | None = None) -> tuple[PlantConfig, dict, object, str]:
     """Plant config and gain sets (read from config/ on every call), quantisers (once per process)."""
     from hil.config import gain_set, load_plant_config
 
     cfg = load_plant_config()
-    gains = {name: gain_set(name)[1] for name in SETS}
+    gains = {name: gain_set(name, gains_file)[1] for name in SETS}
     q, label = _quantisers()
     return cfg, gains, q, label
 
 
-def _run_job(job: tuple[str, str, str]) -> tuple[tuple[str, str, str], dict, dict, float]:
+def _run_job(job: tuple[str, str, str], gains_file: Path | None = None
+             ) -> tuple[tuple[str, str, str], dict, dict, float]:
     from hil.config import load_scenario
     from hil.analysis.metrics import compute_metrics
     from hil.app.sim import simulate
 
     set_name, scen_name, ctrl = job
-    cfg, gains, q, _label = _context()
+    cfg, gains, q, _label = _context(gains_file)
     scenario = load_scenario(scen_name)
     t0 = time.perf_counter()
     sig = simulate(scenario, ctrl, gains[set_name], cfg, q)
@@ -214,7 +214,8 @@ def _run_job(job: tuple[str, str, str]) -> tuple[tuple[str, str, str], dict, dic
     return job, metrics, keep, elapsed
 
 
-def _run_all(jobs: list[tuple[str, str, str]], workers: int, progress: bool) -> dict:
+def _run_all(jobs: list[tuple[str, str, str]], workers: int, progress: bool,
+             gains_file: Path | None = None) -> dict:
     results: dict = {}
     t0 = time.perf_counter()
 
@@ -225,7 +226,7 @@ def _run_all(jobs: list[tuple[str, str, str]], workers: int, progress: bool) -> 
 
     if workers <= 1:
         for i, job in enumerate(jobs, 1):
-            key, metrics, sig, el = _run_job(job)
+            key, metrics, sig, el = _run_job(job, gains_file)
             results[key] = (metrics, sig, el)
             note(i, key, el)
         return results
@@ -233,7 +234,8 @@ def _run_all(jobs: list[tuple[str, str, str]], workers: int, progress: bool) -> 
 
     ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
     with ctx.Pool(workers) as pool:
-        for i, (key, metrics, sig, el) in enumerate(pool.imap_unordered(_run_job, jobs), 1):
+        run_job = functools.partial(_run_job, gains_file=gains_file)
+        for i, (key, metrics, sig, el) in enumerate(pool.imap_unordered(run_job, jobs), 1):
             results[key] = (metrics, sig, el)
             note(i, key, el)
     return results
@@ -258,7 +260,7 @@ def loop_margins(cfg: PlantConfig, gains: dict, controllers: tuple[str, ...]) ->
                                    "phase_margin_deg": _num(mg.get("phase_margin_deg")),
                                    "crossover_rad_s": _num(mg.get("crossover_w")),
                                    "stable": bool(lp.stable),
-                                   "linear_part_only": ctrl == "smc-sign"}
+                                   "linear_part_only": get(ctrl).linear_part_only}
     return out
 
 
@@ -328,18 +330,18 @@ def _figures(out_dir: Path, runs: dict, sets: tuple[str, ...], controllers: tupl
                     continue
                 s = run[1]
                 t = s["t"]
-                lab = CTRL_LABEL[ctrl]
+                lab, color = get(ctrl).label, get(ctrl).color
                 if kind in ("speed", "speed_zoom", "speed_param"):
-                    ax.plot(t, s["speed"], color=CTRL_COLOR[ctrl], lw=1.1, label=lab)
+                    ax.plot(t, s["speed"], color=color, lw=1.1, label=lab)
                 elif kind == "iq":
-                    ax.plot(t, s["iq"], color=CTRL_COLOR[ctrl], lw=0.9, label=lab)
+                    ax.plot(t, s["iq"], color=color, lw=0.9, label=lab)
                     zoom = axes[1][col]
                     sel = (t >= IQ_ZOOM_S[0]) & (t < IQ_ZOOM_S[1])
-                    zoom.plot(t[sel], s["iq"][sel], color=CTRL_COLOR[ctrl], lw=0.9, label=lab)
+                    zoom.plot(t[sel], s["iq"][sel], color=color, lw=0.9, label=lab)
                 elif kind == "disturbance":
                     for a_, sel in ((ax, slice(None)), (axes[1][col], (t >= 0.98) & (t < 1.08))):
                         a_.plot(t[sel], s["d_true"][sel], color="k", lw=1.2, label="true (load + friction)")
-                        a_.plot(t[sel], s["d_hat"][sel], color=CTRL_COLOR[ctrl], lw=1.1, ls="--",
+                        a_.plot(t[sel], s["d_hat"][sel], color=color, lw=1.1, ls="--",
                                 label=f"{lab} estimate J0*d_hat")
             first = next((runs[(set_name, scen, c)][1] for c in ctrls if (set_name, scen, c) in runs), None)
             if first is not None and kind.startswith("speed"):
@@ -404,29 +406,25 @@ def _show(runs: dict, set_name: str, scen: str, ctrl: str, metric: str, unit: st
         return "not within window"
     if metric == "recovery_time_s" and v == 0.0:
         return "0 (inside band)"
-    if v is None and metric.startswith("estimation") and ctrl != "smc-smdo":
+    if v is None and metric.startswith("estimation") and not has_observer(ctrl):
         return "n/a"
     return _fmt(v, unit)
 
 
 def _gain_text(g) -> dict[str, str]:
-    d = g.model_dump(by_alias=True)
-    def grp(x: dict) -> str:
-        return ", ".join(f"{k} = {v:.4g}" for k, v in x.items())
-    return {"pi": grp(d["pi"]), "smc-sign": grp(d["smc-sign"]), "smc-sat": grp(d["smc-sat"]),
-            "smc-smdo": grp(d["smc-smdo"]) + "; observer " + grp(d["observer"])}
+    """Each controller's gains in set ``g`` as text ("—" where the set names none)."""
+    return {c: get(c).gain_text(g.groups[c]) if c in g.groups else "—" for c in controller_names()}
 
 
 def write_report(out_dir: Path, progress: bool = True, *, scenarios: list[str] | None = None,
-                 controllers: list[str] | None = None, workers: int | None = None) -> Path:
+                 controllers: list[str] | None = None, workers: int | None = None,
+                 gains_file: Path | None = None) -> Path:
     """Run every ``paper-*`` scenario x every controller x both gain sets; write report.md/.json + PNGs.
 
     ``scenarios`` / ``controllers`` restrict the run (tests); ``workers`` processes (default: 2 when
     the machine has two cores or more, else 1). Returns the path of ``report.md``.
     """
     from hil.config import scenario_names
-    from hil.control import CONTROLLERS
-    from hil.errors import ConfigError
 
     t_start = time.perf_counter()
     out_dir = Path(out_dir)
@@ -435,18 +433,18 @@ def write_report(out_dir: Path, progress: bool = True, *, scenarios: list[str] |
         scens = [s for s in scenario_names() if s.startswith("paper-")]
     else:
         scens = list(scenarios)
-    ctrls = tuple(controllers) if controllers is not None else CONTROLLERS
-    for c in ctrls:
-        if c not in CONTROLLERS:
-            raise ConfigError(f"unknown controller {c!r} (known: {', '.join(CONTROLLERS)})")
-    cfg, gains, _q, q_label = _context()
+    ctrls = tuple(controllers) if controllers is not None else controller_names()
+    cfg, gains, _q, q_label = _context(gains_file)
+    for c in ctrls:  # an unknown controller, or one a gain set has no gains for, fails before any run
+        for s in SETS:
+            gains[s].of(get(c).name)
     jobs = [(s, sc, c) for s in SETS for sc in scens for c in ctrls]
     if workers is None:
         workers = min(2, os.cpu_count() or 1) if len(jobs) >= 8 else 1
     if progress:
         print(f"report: {len(jobs)} runs ({len(scens)} scenarios x {len(ctrls)} controllers x {len(SETS)} "
               f"gain sets) on {workers} process(es); quantisation: {q_label}", flush=True)
-    runs = _run_all(jobs, workers, progress)
+    runs = _run_all(jobs, workers, progress, gains_file)
     t_sims = time.perf_counter() - t_start
 
     if progress:
@@ -467,7 +465,7 @@ def write_report(out_dir: Path, progress: bool = True, *, scenarios: list[str] |
     path.write_text(md, encoding="utf-8")
     data = {
         "quantisation": q_label,
-        "gain_sets": {s: gains[s].model_dump(by_alias=True) for s in SETS},
+        "gain_sets": {s: gains[s].model_dump() for s in SETS},
         "metrics": {s: {sc: {c: runs[(s, sc, c)][0] for c in ctrls if (s, sc, c) in runs} for sc in scens}
                     for s in SETS},
         "paper_table2": table2,
@@ -523,8 +521,8 @@ def _markdown(runs: dict, scens: list[str], ctrls: tuple[str, ...], gains: dict,
     add("")
 
     # ---------------------------------------------------------------- (b) all controllers
-    add("## 2. All four controllers, all metrics — paper-style and fair side by side\n")
-    head = " | ".join(f"{CTRL_LABEL[c]}: {SET_LABEL[s].split(' ')[0]}" for c in ctrls for s in SETS)
+    add("## 2. All controllers, all metrics — paper-style and fair side by side\n")
+    head = " | ".join(f"{get(c).label}: {SET_LABEL[s].split(' ')[0]}" for c in ctrls for s in SETS)
     add(f"| metric | scenario | {head} |")
     add("|---|---|" + "---:|" * (len(ctrls) * len(SETS)))
     rows = [(r["metric"], r["scenario"], r["label"], r["unit"]) for r in table2] + list(ROBUSTNESS_ROWS)
@@ -568,7 +566,8 @@ def _markdown(runs: dict, scens: list[str], ctrls: tuple[str, ...], gains: dict,
                 continue
             cells += [f"{mg['ms']:.3f}", f"{mg['ms_speed_break']:.3f}", _fmt(mg["gain_margin"]),
                       _fmt(mg["phase_margin_deg"]), _fmt(mg["crossover_rad_s"])]
-        add(f"| {CTRL_LABEL[c]}{' (linear part)' if c == 'smc-sign' else ''} | " + " | ".join(cells) + " |")
+        add(f"| {get(c).label}{' (linear part)' if get(c).linear_part_only else ''} | " + " | ".join(cells)
+            + " |")
     add("\nThe fair set bounds the larger of the two (Ms input, Ms speed) by 1.6 (`hil.analysis.linear.worst_ms`); "
         "the paper-style set is not bounded. GM, PM and the crossover ωc are of the input-broken loop.\n")
     # ---------------------------------------------------------------- (f) envelope
@@ -591,7 +590,7 @@ def _markdown(runs: dict, scens: list[str], ctrls: tuple[str, ...], gains: dict,
             for s in SETS:
                 r = _metric(runs, s, speed_step, c, "rise_time_s")
                 cells += [_fmt(r, "s"), "—" if r is None else f"{r / env:.3f}"]
-            add(f"| {CTRL_LABEL[c]} | " + " | ".join(cells) + " |")
+            add(f"| {get(c).label} | " + " | ".join(cells) + " |")
         add("")
 
     # ---------------------------------------------------------------- (d) differences
@@ -606,7 +605,7 @@ def _markdown(runs: dict, scens: list[str], ctrls: tuple[str, ...], gains: dict,
     add("|---|" + "---|" * len(SETS))
     texts = {s: _gain_text(gains[s]) for s in SETS}
     for c in ctrls:
-        add(f"| {CTRL_LABEL[c]} | " + " | ".join(texts[s][c] for s in SETS) + " |")
+        add(f"| {get(c).label} | " + " | ".join(texts[s][c] for s in SETS) + " |")
     add("")
 
     # ---------------------------------------------------------------- appendix
@@ -620,7 +619,7 @@ def _markdown(runs: dict, scens: list[str], ctrls: tuple[str, ...], gains: dict,
         add("|---|---|" + "---:|" * len(keys))
         for c in ctrls:
             for s in SETS:
-                add(f"| {CTRL_LABEL[c]} | {SET_LABEL[s]} | "
+                add(f"| {get(c).label} | {SET_LABEL[s]} | "
                     + " | ".join(_fmt(_metric(runs, s, sc, c, k), k.rsplit('_', 1)[-1]) for k in keys) + " |")
         add("")
     add(f"---\nWall time: {t_total:.1f} s ({len(runs)} simulations in {t_sims:.1f} s on {workers} "
@@ -656,7 +655,7 @@ def _differences(runs: dict, scens: list[str], ctrls: tuple[str, ...], gains: di
         "which the drive can deliver at 3000 rpm.")
     # PI detuning
     if "pi" in ctrls:
-        pp, pf = gains["paper"].pi, gains["fair"].pi
+        pp, pf = gains["paper"].of("pi"), gains["fair"].of("pi")
         ls = "paper-load-step"
         d_p, r_p = _metric(runs, "paper", ls, "pi", "speed_drop_rpm"), _metric(runs, "paper", ls, "pi",
                                                                                "recovery_time_s")
@@ -704,14 +703,14 @@ def _differences(runs: dict, scens: list[str], ctrls: tuple[str, ...], gains: di
             txt += (f"Under equal robustness (every loop Ms ≤ 1.6) the PI drops {dpf:.1f} rpm and "
                     f"SMC–SMDO {dsf:.1f} rpm ({dpf - dsf:.1f} rpm or {100 * (dpf - dsf) / dpf:.0f} % less); "
                     f"recovery {_fmt(rpf, 's')} s vs {_fmt(rsf, 's')} s. All fair drops: "
-                    + ", ".join(f"{CTRL_LABEL[c]} {v:.1f} rpm" for c, v in best_other.items()
+                    + ", ".join(f"{get(c).label} {v:.1f} rpm" for c, v in best_other.items()
                                 if v is not None)
                     + ".")
             if None not in (dpp, dsp) and dpf - dsf > 0:
                 txt += (f" The fair gap ({dpf - dsf:.1f} rpm) is {(dpp - dsp) / (dpf - dsf):.0f}× smaller "
                         f"than the paper-style one ({dpp - dsp:.0f} rpm).")
-            c_smdo = gains["fair"].smc_smdo.c
-            c_sat = gains["fair"].smc_sat.c
+            c_smdo = gains["fair"].of("smc-smdo").c
+            c_sat = gains["fair"].of("smc-sat").c
             txt += (" What is left comes from the observer's extra degree of freedom (with the measured iq "
                     "it makes a higher-order controller; the fair search drives its surface integral down "
                     f"to c = {c_smdo:.3g} 1/s against {c_sat:.3g} 1/s for SMC (sat), so most of the integral "
@@ -729,7 +728,7 @@ def _differences(runs: dict, scens: list[str], ctrls: tuple[str, ...], gains: di
             t = sig["t"]
             sel = t >= t[-1] - 0.2
             s_mean = float(np.mean(sig["sliding"][sel]))
-            g = gains[s].smc_sign
+            g = gains[s].of("smc-sign")
             load = float(np.max(np.abs(sig["load_torque"])))
             parts.append(f"{SET_LABEL[s]}: k3·Kt = {g.k3 * f['kt_nm_per_a']:.1f} N·m vs {load:.0f} N·m load, "
                          f"mean s over the last 0.2 s = {s_mean:.2f} rad/s")

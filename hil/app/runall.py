@@ -12,7 +12,7 @@ from typing import Any
 
 from hil.record.outputs import atomic_json
 from hil.config import gain_set, load_plant_config, load_scenario, scenario_names
-from hil.control import CONTROLLERS, has_observer
+from hil.control import controller_names, has_observer
 from hil.analysis.metrics import METRIC_KEYS, compute_metrics
 from hil.app.runner import RunOptions, choose_bus, run
 from hil.app.sim import simulate
@@ -44,9 +44,10 @@ def _run_until_valid(opts: RunOptions, progress: Callable[[str], None]) -> dict[
     return res
 
 
-def run_all(out: Path, *, controllers: Sequence[str] = CONTROLLERS, bus: str = "auto", lockstep: bool = False,
+def run_all(out: Path, *, controllers: Sequence[str] | None = None, bus: str = "auto", lockstep: bool = False,
             rt: bool = True, offline_report: bool = True,
             progress: Callable[[str], None] = lambda _s: None) -> Path:
+    controllers = tuple(controllers) if controllers is not None else controller_names()
     out.mkdir(parents=True, exist_ok=True)
     bus = choose_bus(bus)
     scenarios = [s for s in scenario_names() if s.startswith("paper-")]
@@ -104,7 +105,7 @@ def _markdown(results: list[dict[str, Any]], bus: str, lockstep: bool, gains: st
         by_scenario.setdefault(r["scenario"], []).append(r)
     for name, rows in by_scenario.items():
         used = [k for k in METRIC_KEYS if any(r["metrics"].get(k) is not None for r in rows)]
-        lines += [f"## {name}", "", "| controller | " + " | ".join(SHORT[k] for k in used) + " |",
+        lines += [f"## {name}", "", "| controller | " + " | ".join(SHORT.get(k, k) for k in used) + " |",
                   "|---|" + "---|" * len(used)]
         for r in rows:
             cells = [f"**{_fmt(r['metrics'][k])}** / {_fmt(r['sim_metrics'][k])}" for k in used]

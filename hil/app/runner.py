@@ -29,6 +29,7 @@ from hil.config import BUS_FAULTS, Scenario, gain_set
 from hil.errors import BusError, HilError
 from hil.analysis.metrics import compute_metrics
 from hil.control import has_observer
+from hil.plugins import plugin_args
 from hil.record.signals import load as load_signals
 from hil.record.outputs import atomic_json
 from hil.record.signals import merge, save
@@ -135,7 +136,7 @@ def run(opts: RunOptions, progress: Any = None) -> dict[str, Any]:
     rec_id = str(uuid.uuid4())
     dbc = dbc_path(opts.dbc, opts.fd)
     can_info = can_profile(dbc)  # a bad DBC stops the run here, before any process starts
-    common = ["--bus", bus, "--quiet", "--dbc", str(dbc)]
+    common = ["--bus", bus, "--quiet", "--dbc", str(dbc), *plugin_args()]  # plugins: the daemons know them too
     if opts.lockstep:
         common.append("--lockstep")
     if not opts.rt:
@@ -246,8 +247,8 @@ def _twin_metrics(opts: RunOptions) -> dict[str, Any] | None:
     from hil.app.sim import Quantisers, simulate
     from hil.config import load_plant_config
 
-    sim = simulate(opts.scenario, opts.controller, gain_set(opts.gains)[1], load_plant_config(opts.config),
-                   Quantisers.from_dbc(dbc_path(opts.dbc, opts.fd)))
+    sim = simulate(opts.scenario, opts.controller, gain_set(opts.gains, opts.gains_file)[1],
+                   load_plant_config(opts.config), Quantisers.from_dbc(dbc_path(opts.dbc, opts.fd)))
     return compute_metrics(sim, opts.scenario, has_observer=has_observer(opts.controller))
 
 

@@ -55,9 +55,23 @@ def number(*, gt: float | None = None, ge: float | None = None, le: float | None
     return parse
 
 
-def run_main(body: Callable[[argparse.Namespace], int], parser: argparse.ArgumentParser,
-             argv: Sequence[str] | None) -> int:
-    """Parse ``argv`` and run ``body``; user errors become one line on stderr and exit code 2."""
+def run_main(body: Callable[[argparse.Namespace], int],
+             parser: argparse.ArgumentParser | Callable[[], argparse.ArgumentParser],
+             argv: Sequence[str] | None, *, prog: str | None = None) -> int:
+    """Load the plugins (``HIL_PLUGINS``, ``--plugin``), parse ``argv`` and run ``body``; user errors become
+    one line on stderr and exit code 2. ``parser`` may be a function that builds it: it is then built
+    after the plugins are loaded, so its choices and help list what they registered."""
+    from hil.plugins import load_plugins, plugins_in_argv
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        load_plugins(plugins_in_argv(argv))
+    except HilError as exc:
+        name = prog or (parser.prog if isinstance(parser, argparse.ArgumentParser) else "hil")
+        print(f"{name}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    if not isinstance(parser, argparse.ArgumentParser):
+        parser = parser()
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse already printed its one-line usage error
@@ -108,14 +122,22 @@ def add_dbc_args(p: argparse.ArgumentParser) -> None:
                         "dbc/hil_ev_fd.dbc (default: classical CAN, or $HIL_CAN_FD=1)")
 
 
+def add_plugin_arg(p: argparse.ArgumentParser) -> None:
+    """``--plugin MODULE`` (repeatable): imported before the arguments are read (see :mod:`hil.plugins`)."""
+    p.add_argument("--plugin", action="append", default=argparse.SUPPRESS, metavar="MODULE",
+                   help="import MODULE (dotted name or .py path) first, e.g. to register a controller; "
+                        "repeatable; also HIL_PLUGINS=MODULE[,MODULE]")
+
+
 def add_controller_args(p: argparse.ArgumentParser, *, default: str | None = "smc-smdo") -> None:
-    from hil.control import CONTROLLERS
+    from hil.control import controller_names
 
     p.add_argument("--controller", "-c", default=default, metavar="NAME",
-                   help=f"speed controller: {', '.join(CONTROLLERS)} (default: {default})")
+                   help=f"speed controller: {', '.join(controller_names())} (default: {default})")
     p.add_argument("--gains", default=None, metavar="SET",
                    help="gain set from config/controllers.yaml (default: the file's default, 'fair')")
     p.add_argument("--gains-file", default=None, metavar="FILE", help="gain sets YAML (default: config/controllers.yaml)")
+    add_plugin_arg(p)
 
 
 def format_metrics(metrics: dict[str, float | None]) -> str:

@@ -9,19 +9,17 @@ from pathlib import Path
 
 from hil.record.outputs import check_out_dir
 from hil.cli.common import (EXIT_INVALID, EXIT_OK, OneLineParser, add_controller_args, add_dbc_args,
-                            add_plant_args, format_metrics, number, print_json, run_main)
+                            add_plant_args, add_plugin_arg, format_metrics, number, print_json, run_main)
 
 
 def _cmd_sim(args: argparse.Namespace) -> int:
-    from hil.config import gain_set, load_plant_config, load_scenario
-    from hil.control import CONTROLLERS, has_observer
-    from hil.errors import ConfigError
     from hil.analysis.metrics import compute_metrics
-    from hil.record.signals import save
     from hil.app.sim import reactions, simulate_nodes
+    from hil.config import gain_set, load_plant_config, load_scenario
+    from hil.control import has_observer
+    from hil.record.signals import save
 
-    if args.controller not in CONTROLLERS:
-        raise ConfigError(f"unknown controller {args.controller!r} (known: {', '.join(CONTROLLERS)})")
+    has_observer(args.controller)  # an unknown name fails here, listing the known ones
     scenario = load_scenario(args.scenario)
     plant_cfg = load_plant_config(Path(args.config) if args.config else None)
     gains_name, gains = gain_set(args.gains, Path(args.gains_file) if args.gains_file else None)
@@ -60,20 +58,21 @@ def _cmd_sim(args: argparse.Namespace) -> int:
 def _cmd_run(args: argparse.Namespace) -> int:
     import sys as _sys
 
-    from hil.config import gain_set, load_plant_config, load_scenario
-    from hil.control import CONTROLLERS
-    from hil.errors import ConfigError
     from hil.app.runner import RunOptions, run
+    from hil.config import gain_set, load_scenario
+    from hil.control import has_observer
 
-    if args.controller not in CONTROLLERS:
-        raise ConfigError(f"unknown controller {args.controller!r} (known: {', '.join(CONTROLLERS)})")
+    has_observer(args.controller)  # an unknown name fails here, listing the known ones
     scenario = load_scenario(args.scenario)
     gains_file = Path(args.gains_file) if args.gains_file else None
-    gain_set(args.gains, gains_file)  # validate the file and the name before starting processes
+    gain_set(args.gains, gains_file)[1].of(args.controller)  # validate the file, the set and its gains first
+    from hil.config import load_plant_config
+
     load_plant_config(Path(args.config) if args.config else None)
     check_out_dir(Path(args.out))
     opts = RunOptions(scenario=scenario, scenario_arg=args.scenario, controller=args.controller,
-                      gains=args.gains, gains_file=gains_file, bus=args.bus, lockstep=args.lockstep, out=Path(args.out),
+                      gains=args.gains, gains_file=gains_file, bus=args.bus, lockstep=args.lockstep,
+                      out=Path(args.out),
                       config=Path(args.config) if args.config else None, rt=args.rt,
                       rrd=not args.no_rrd, rerun_connect=args.rerun_connect,
                       kill_ctrl_at_s=args.kill_ctrl_at, restart_after_s=args.restart_after, twin=args.twin,
@@ -102,14 +101,15 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_run_all(args: argparse.Namespace) -> int:
-    from hil.control import CONTROLLERS
-    from hil.errors import ConfigError
     from hil.app.runall import run_all
+    from hil.control import controller_names
+    from hil.errors import ConfigError
 
-    controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
-    bad = [c for c in controllers if c not in CONTROLLERS]
+    known = controller_names()
+    controllers = [c.strip() for c in args.controllers.split(",") if c.strip()] if args.controllers else known
+    bad = [c for c in controllers if c not in known]
     if bad or not controllers:
-        raise ConfigError(f"--controllers: unknown {bad} (known: {', '.join(CONTROLLERS)})")
+        raise ConfigError(f"--controllers: unknown {bad} (known: {', '.join(known)})")
     check_out_dir(Path(args.out))
     report = run_all(Path(args.out), controllers=controllers, bus=args.bus, lockstep=args.lockstep,
                      rt=args.rt, offline_report=not args.no_offline,
@@ -122,7 +122,9 @@ def _cmd_report(args: argparse.Namespace) -> int:
     from hil.app.report import write_report
 
     check_out_dir(Path(args.out))
-    path = write_report(Path(args.out), progress=not args.quiet)
+    controllers = [c.strip() for c in args.controllers.split(",") if c.strip()] if args.controllers else None
+    path = write_report(Path(args.out), progress=not args.quiet, controllers=controllers,
+                        gains_file=Path(args.gains_file) if args.gains_file else None)
     print(f"report: {path}")
     return EXIT_OK
 
@@ -130,6 +132,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = OneLineParser(
         prog="hil", description="hil-ev: software HIL rig for an EV PMSM traction drive.")
+    add_plugin_arg(parser)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("sim", help="run a scenario in-process, lock-step, no bus",
@@ -177,8 +180,9 @@ def build_parser() -> argparse.ArgumentParser:
                                    "the best available bus, next to hil sim, and write OUT/report.md plus the "
                                    "offline comparison report (OUT/offline/report.md).")
     p.add_argument("--out", metavar="DIR", default="out/run", help="output directory (default: out/run)")
-    p.add_argument("--controllers", default=",".join(("pi", "smc-sign", "smc-sat", "smc-smdo")),
-                   metavar="LIST", help="comma-separated controllers (default: all four)")
+    p.add_argument("--controllers", default=None, metavar="LIST",
+                   help="comma-separated controllers (default: every registered one)")
+    add_plugin_arg(p)
     p.add_argument("--bus", default="auto", metavar="auto|SPEC", help="as for hil run (default: auto)")
     p.add_argument("--lockstep", action="store_true", help="lock-step instead of real time")
     p.add_argument("--no-rt", dest="rt", action="store_false", default=True, help="skip the real-time set-up")
@@ -190,6 +194,11 @@ def build_parser() -> argparse.ArgumentParser:
                                    "(paper-style and fair) and write report.md with Table 2 and figures.")
     p.add_argument("--out", metavar="DIR", default="out/report", help="output directory (default: out/report)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.add_argument("--controllers", default=None, metavar="LIST",
+                   help="comma-separated controllers (default: every registered one)")
+    p.add_argument("--gains-file", default=None, metavar="FILE",
+                   help="gain sets YAML with the sets 'paper' and 'fair' (default: config/controllers.yaml)")
+    add_plugin_arg(p)
     p.set_defaults(func=_cmd_report)
 
     from hil.cli.replay import add_replay_parser, add_view_parser
@@ -215,8 +224,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     if args[:1] == ["fault"]:  # its own parser, options and all
         return _fault_main(args[1:])
-    parser = build_parser()
-    return run_main(lambda a: a.func(a), parser, argv)
+    return run_main(lambda a: a.func(a), build_parser, args, prog="hil")
 
 
 if __name__ == "__main__":

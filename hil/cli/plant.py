@@ -8,7 +8,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from hil.canbus.codec import dbc_path
-from hil.cli.common import OneLineParser, add_plant_args, check_outputs, number, run_main
+from hil.cli.common import OneLineParser, add_plant_args, add_plugin_arg, check_outputs, number, run_main
 from hil.daemon.args import add_common_daemon_args, outputs_from_args, rt_from_args
 from hil.daemon.common import Say
 
@@ -21,6 +21,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "VCU's speed request. Runs one scenario, then exits. Waits for hil-ctrl on the bus first.")
     add_common_daemon_args(p)
     add_plant_args(p)
+    add_plugin_arg(p)
     p.add_argument("--scenario", default="paper-load-step", metavar="NAME",
                    help="scenario name or YAML path (default: paper-load-step)")
     p.add_argument("--cmd-timeout-ms", type=number(gt=0, le=60_000), default=5.0, metavar="MS",
@@ -52,7 +53,7 @@ def _body(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return run_main(_body, build_parser(), argv)
+    return run_main(_body, build_parser, argv)
 
 
 if __name__ == "__main__":

@@ -27,7 +27,7 @@ RT_PRIORITY = 40
 
 
 def add_replay_parser(sub: Any) -> argparse.ArgumentParser:
-    from hil.cli.common import add_plant_args
+    from hil.cli.common import add_plant_args, add_plugin_arg
 
     p = sub.add_parser(
         "replay", help="put a CAN log back on a bus with its timing, or re-run a controller against it",
@@ -64,6 +64,7 @@ def add_replay_parser(sub: Any) -> argparse.ArgumentParser:
     rerun.add_argument("--gains-file", default=None, metavar="FILE",
                        help="gain sets YAML (default: config/controllers.yaml)")
     add_plant_args(rerun)
+    add_plugin_arg(rerun)
     p.add_argument("--json", action="store_true", help="print one JSON object with the result")
     p.set_defaults(func=cmd_replay)
     return p
@@ -191,14 +192,12 @@ def _sched_state() -> Any:
 
 
 def _rerun(args: argparse.Namespace) -> int:
-    from hil.config import gain_set, load_plant_config
-    from hil.control import CONTROLLERS, make_controller, nominal_model
-    from hil.errors import ConfigError
     from hil.app.replay import load_frames, rerun_controller
+    from hil.config import gain_set, load_plant_config
+    from hil.control import has_observer, make_controller, nominal_model
 
     name = args.rerun_controller
-    if name not in CONTROLLERS:
-        raise ConfigError(f"unknown controller {name!r} (known: {', '.join(CONTROLLERS)})")
+    has_observer(name)  # an unknown name fails here, listing the known ones
     cfg = load_plant_config(Path(args.config) if args.config else None)
     gains_name, gains = gain_set(args.gains, Path(args.gains_file) if args.gains_file else None)
     codec = _codec(args)

@@ -1,24 +1,33 @@
-"""Speed controllers: pure step functions, 1 kHz, no I/O. Build one with :func:`make_controller`."""
+"""Speed controllers: pure step functions, 1 kHz, no I/O. Build one with :func:`make_controller`.
+
+Every controller is declared in its own module (:mod:`hil.control.pi`, :mod:`hil.control.smc`) in the
+registry :mod:`hil.control.registry`; plugins (:mod:`hil.plugins`) add more the same way.
+"""
 
 from __future__ import annotations
 
-from hil.config import GainSet, PlantConfig
+from typing import TYPE_CHECKING
+
+import hil.control.pi  # noqa: F401  (registers pi)
+import hil.control.smc  # noqa: F401  (registers smc-sign, smc-sat, smc-smdo)
 from hil.control.base import ControlOutput, MachineModel, NominalModel, SpeedController
-from hil.control.pi import PiController
-from hil.control.smc import SmcController
-from hil.control.smdo import SlidingModeDisturbanceObserver
-from hil.errors import ConfigError
+from hil.control.registry import ControllerSpec, get, names
 
-CONTROLLERS = ("pi", "smc-sign", "smc-sat", "smc-smdo")
-OBSERVER_CONTROLLERS = frozenset({"smc-smdo"})
+if TYPE_CHECKING:
+    from hil.config import GainSet, PlantConfig
 
-__all__ = ["CONTROLLERS", "has_observer", "ControlOutput", "NominalModel", "SpeedController", "make_controller",
-           "nominal_model"]
+__all__ = ["ControlOutput", "ControllerSpec", "NominalModel", "SpeedController", "controller_names", "get",
+           "has_observer", "make_controller", "nominal_model"]
+
+
+def controller_names() -> tuple[str, ...]:
+    """Every registered controller (built-in ones first, then those of plugins)."""
+    return names()
 
 
 def has_observer(name: str) -> bool:
     """Whether the named controller estimates the disturbance (its d_hat is meaningful)."""
-    return name in OBSERVER_CONTROLLERS
+    return get(name).has_observer
 
 
 def nominal_model(plant: PlantConfig, load: str = "bench") -> NominalModel:
@@ -38,17 +47,12 @@ def nominal_model(plant: PlantConfig, load: str = "bench") -> NominalModel:
 
 
 def make_controller(name: str, gains: GainSet, model: NominalModel) -> SpeedController:
-    """Build the named controller (one of :data:`CONTROLLERS`) from a gain set."""
-    if name == "pi":
-        return PiController(model, gains.pi.kp, gains.pi.ki)
-    if name == "smc-sign":
-        g = gains.smc_sign
-        return SmcController(model, g.c, g.k1, g.k3, g.phi, switching="sign")
-    if name == "smc-sat":
-        g = gains.smc_sat
-        return SmcController(model, g.c, g.k1, g.k3, g.phi, switching="sat")
-    if name == "smc-smdo":
-        g = gains.smc_smdo
-        obs = SlidingModeDisturbanceObserver(model, gains.observer.omega_o, gains.observer.phi0)
-        return SmcController(model, g.c, g.k1, g.k3, g.phi, switching="sat", observer=obs)
-    raise ConfigError(f"unknown controller {name!r} (known: {', '.join(CONTROLLERS)})")
+    """Build the named (registered) controller from its group of a gain set."""
+    spec = get(name)
+    return spec.build(gains.of(name), model)
+
+
+def __getattr__(attr: str) -> object:
+    if attr == "CONTROLLERS":  # the registry's names *now* (kept for callers of the old tuple)
+        return names()
+    raise AttributeError(f"module 'hil.control' has no attribute {attr!r}")

@@ -12,9 +12,17 @@ kp = (c + k1)/a0 + k3/phi and ki = c*(k1/a0 + k3/phi).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+from pydantic import Field
+
 from hil.control.base import (RAD_S_PER_RPM, ControlOutput, NominalModel, clamp,
                               integrate_unless_winding_up)
+from hil.control.registry import ControllerSpec, Gains, register
 from hil.control.smdo import SlidingModeDisturbanceObserver, sat
+
+if TYPE_CHECKING:
+    from hil.analysis.linear import DiscreteSS
 
 
 def sign(x: float) -> float:
@@ -58,3 +66,56 @@ class SmcController:
         lo, hi = m.iq_limits(speed_rpm)
         self.sigma = integrate_unless_winding_up(self.sigma, m.ts_s * e, unsat, lo, hi)
         return ControlOutput(clamp(unsat, lo, hi), 0.0, d_hat_nm, s)
+
+
+# ------------------------------------------------------------------------------------ declarations
+class SmcGains(Gains):
+    """Integral sliding surface s = e + c*int(e); iq* = (c*e + k1*s)/a0 + k3*sw(s/phi) [+ d_hat/a0]."""
+
+    c: float = Field(ge=0)  # 1/s, integral weight of the surface
+    k1: float = Field(ge=0)  # 1/s, proportional reaching law
+    k3: float = Field(ge=0)  # A, switching gain
+    phi: float = Field(gt=0)  # rad/s, boundary layer (smc-sat, smc-smdo)
+
+
+class SmcSmdoGains(SmcGains):
+    """SMC gains plus the SMDO's: l1 = 2*wo*phi0, l2 = wo^2*phi0 (see README)."""
+
+    omega_o: float = Field(gt=0)  # rad/s, observer bandwidth
+    phi0: float = Field(gt=0)  # rad/s, observer boundary layer
+
+
+def _linear_sign(g: SmcGains, model: NominalModel, sign_gain: float) -> DiscreteSS:
+    from hil.analysis.linear import smc_ss
+
+    return smc_ss(g.c, g.k1, sign_gain, model.a0, model.ts_s)
+
+
+def _linear_sat(g: SmcGains, model: NominalModel, _sign_gain: float) -> DiscreteSS:
+    from hil.analysis.linear import smc_ss
+
+    return smc_ss(g.c, g.k1, g.k3 / g.phi, model.a0, model.ts_s)
+
+
+def _linear_smdo(g: SmcSmdoGains, model: NominalModel, _sign_gain: float) -> DiscreteSS:
+    from hil.analysis.linear import smc_ss
+
+    return smc_ss(g.c, g.k1, g.k3 / g.phi, model.a0, model.ts_s, omega_o=g.omega_o)
+
+
+def _build_smdo(g: SmcSmdoGains, model: NominalModel) -> SmcController:
+    observer = SlidingModeDisturbanceObserver(model, g.omega_o, g.phi0)
+    return SmcController(model, g.c, g.k1, g.k3, g.phi, switching="sat", observer=observer)
+
+
+register(ControllerSpec(
+    name="smc-sign", label="SMC (sign)", color="tab:orange", gains=SmcGains, linear_part_only=True,
+    build=lambda g, model: SmcController(model, g.c, g.k1, g.k3, g.phi, switching="sign"),
+    linearise=_linear_sign))
+register(ControllerSpec(
+    name="smc-sat", label="SMC (sat)", color="tab:green", gains=SmcGains,
+    build=lambda g, model: SmcController(model, g.c, g.k1, g.k3, g.phi, switching="sat"),
+    linearise=_linear_sat))
+register(ControllerSpec(
+    name="smc-smdo", label="SMC-SMDO", color="tab:red", gains=SmcSmdoGains, has_observer=True,
+    build=_build_smdo, linearise=_linear_smdo))

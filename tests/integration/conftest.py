@@ -28,7 +28,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[2]
 DBC_PATH = REPO / "dbc" / "hil_ev.dbc"
 SCENARIO = "paper-load-step"
-CONTROLLERS = ("pi", "smc-sign", "smc-sat", "smc-smdo")
+from tests.conftest import CONTROLLERS  # noqa: E402,F401  (the registry's built-in controllers)
 # HIL_TEST_NO_TWIN=1 (make test-vcan's guest, where one in-process `hil sim` costs ~40 s): runs skip the
 # verdict's lock-step twin; the lock-step tests compare with `hil sim` themselves (test_verdict stays on the host)
 NO_TWIN = os.environ.get("HIL_TEST_NO_TWIN") == "1"
@@ -78,9 +78,10 @@ def dbc():
 @pytest.fixture(scope="session")
 def sim_reference(scenario) -> Callable[[str], tuple[dict[str, np.ndarray], dict[str, Any]]]:
     """``hil sim`` of the scenario per controller (default gains): (signals, metrics), cached."""
-    from hil.config import gain_set, load_plant_config
     from hil.analysis.metrics import compute_metrics
     from hil.app.sim import simulate
+    from hil.config import gain_set, load_plant_config
+    from hil.control import has_observer
 
     cache: dict[str, tuple[dict[str, np.ndarray], dict[str, Any]]] = {}
 
@@ -89,7 +90,7 @@ def sim_reference(scenario) -> Callable[[str], tuple[dict[str, np.ndarray], dict
             _, gains = gain_set(None)
             signals = simulate(scenario, controller, gains, load_plant_config(None))
             cache[controller] = (signals, compute_metrics(signals, scenario,
-                                                          has_observer=controller == "smc-smdo"))
+                                                          has_observer=has_observer(controller)))
         return cache[controller]
 
     return get

@@ -9,11 +9,12 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from hil.config import gain_set, load_plant_config, load_scenario
-from hil.control import CONTROLLERS, make_controller, nominal_model
+from hil.control import has_observer, make_controller, nominal_model
 from hil.control.smdo import SlidingModeDisturbanceObserver
 from hil.errors import ConfigError
 from hil.analysis.metrics import compute_metrics
 from hil.app.sim import simulate
+from tests.conftest import CONTROLLERS
 from tests.unit.test_envelope import brute_force_envelope
 
 CFG = load_plant_config()
@@ -46,7 +47,7 @@ def test_speed_step_rise_is_within_5_percent_of_the_torque_envelope(controller: 
     limit = envelope_rise_time()
     _, gains = gain_set(None)
     scenario = load_scenario("paper-speed-step")
-    m = compute_metrics(simulate(scenario, controller, gains, CFG), scenario, controller == "smc-smdo")
+    m = compute_metrics(simulate(scenario, controller, gains, CFG), scenario, has_observer(controller))
     assert m["rise_time_s"] is not None
     assert limit <= m["rise_time_s"] + 1e-3  # cannot beat physics (1 ms sampling grid)
     assert m["rise_time_s"] <= 1.05 * limit
@@ -57,7 +58,7 @@ def test_each_controller_settles_on_the_step_without_large_overshoot(controller:
     _, gains = gain_set(None)
     scenario = load_scenario("paper-speed-step")
     s = simulate(scenario, controller, gains, CFG)
-    m = compute_metrics(s, scenario, controller == "smc-smdo")
+    m = compute_metrics(s, scenario, has_observer(controller))
     assert m["overshoot_pct"] < 10.0
     assert m["steady_state_error_rpm"] < 1.0
     assert abs(s["speed"][-1] - 3000.0) < 2.0

@@ -22,9 +22,7 @@ def _cfg(**mech) -> PlantConfig:
 
 def _gains(**groups) -> GainSet:
     _, g = gain_set("fair")
-    data = g.model_dump(by_alias=True)
-    data.update(groups)
-    return GainSet.model_validate(data)
+    return g.replaced(**groups)
 
 
 # ------------------------------------------------------------------------------- hand-checkable loop
@@ -125,14 +123,14 @@ def test_controller_models_match_the_controllers_inside_their_layers(name):
     """Random small inputs (reference 0): the state-space controllers reproduce the real step()."""
     cfg = load_plant_config()
     gains = _gains(**{"smc-sat": {"c": 40.0, "k1": 90.0, "k3": 30.0, "phi": 50.0},
-                      "smc-smdo": {"c": 20.0, "k1": 120.0, "k3": 20.0, "phi": 50.0},
-                      "observer": {"omega_o": 300.0, "phi0": 50.0}})
+                      "smc-smdo": {"c": 20.0, "k1": 120.0, "k3": 20.0, "phi": 50.0,
+                                   "omega_o": 300.0, "phi0": 50.0}})
     rng = np.random.default_rng(7)
     w = rng.normal(0.0, 0.2, 400)
     iq = rng.normal(0.0, 2.0, 400)
     got = _linear(loop(name, gains, cfg).ctrl, w, iq)
     want = _drive(name, gains, cfg, w, iq)
-    assert np.max(np.abs(want)) < gains.pi.kp * 10  # stayed far from the current limit
+    assert np.max(np.abs(want)) < gains.of("pi").kp * 10  # stayed far from the current limit
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)
 
 
@@ -168,8 +166,7 @@ def test_fair_set_respects_the_bound_and_unstable_loops_report_inf():
 
 def test_c_zero_smdo_has_no_spurious_pole_at_one():
     cfg = load_plant_config()
-    g = _gains(**{"smc-smdo": {"c": 0.0, "k1": 100.0, "k3": 1.0, "phi": 1.0},
-                  "observer": {"omega_o": 300.0, "phi0": 1.0}})
+    g = _gains(**{"smc-smdo": {"c": 0.0, "k1": 100.0, "k3": 1.0, "phi": 1.0, "omega_o": 300.0, "phi0": 1.0}})
     lp = loop("smc-smdo", g, cfg)
     assert lp.stable
     assert math.isfinite(lp.ms()[0])

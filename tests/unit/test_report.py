@@ -88,7 +88,7 @@ def test_reduced_report_has_both_tables_and_its_figures(tmp_path):
     assert path == tmp_path / "report.md"
     md = path.read_text(encoding="utf-8")
     assert "## 1. The paper's Table 2, reproduced" in md
-    assert "## 2. All four controllers, all metrics" in md
+    assert "## 2. All controllers, all metrics" in md
     assert "PI: paper-style" in md and "PI: fair" in md and "SMC–SMDO: paper |" in md
     assert "## 6. Where our numbers differ from the paper" in md
     # the paper's known PI drop sits next to ours; unknown paper values show as a dash
