@@ -61,7 +61,8 @@ from hil.config import DEFAULT_GAINS_CONFIG, GainSet, gain_set, load_plant_confi
 from hil.control import controller_names, has_observer, nominal_model  # noqa: E402
 from hil.analysis.linear import worst_ms  # noqa: E402
 from hil.analysis.metrics import compute_metrics  # noqa: E402
-from hil.app.report import default_quantisers, envelope_rise_time_s  # noqa: E402
+from hil.analysis.envelope import envelope_rise_time_s  # noqa: E402
+from hil.app.report.runs import default_quantisers  # noqa: E402
 from hil.app.sim import simulate  # noqa: E402
 
 MS_MAX = 1.6

@@ -1,6 +1,7 @@
 description: >-
   At 3000 rpm under 20 N*m, the true machine changes at t = 1 s (J x2, Rs x1.5, flux -10 %) while the
-  controller keeps its nominal values; a 40 N*m load step at 1.5 s then meets the drifted machine (paper Fig. 4).
+  controller keeps its nominal values; a 20 -> 40 N*m load step at 1.5 s then meets the drifted machine (paper
+  Fig. 4).
 duration_s: 2.0
 load: bench
 speed_ref:

@@ -19,7 +19,8 @@ from hil.app.sim import simulate
 
 SHORT = {"rise_time_s": "rise s", "overshoot_pct": "overshoot %", "steady_state_error_rpm": "sse rpm",
          "speed_drop_rpm": "drop rpm", "recovery_time_s": "recovery s", "iq_ripple_a": "iq ripple A",
-         "estimation_delay_s": "est. delay s", "estimation_error_nm": "est. error N·m"}
+         "estimation_delay_s": "est. delay s", "estimation_error_nm": "est. error N·m",
+         "settling_time_s": "settling s", "recovery_time_1rpm_s": "recovery ±1 rpm s"}
 
 
 def _fmt(x: float | None) -> str:

@@ -73,17 +73,22 @@ def test_torque_envelope_facts_for_the_default_drive():
 
 
 # --------------------------------------------------------------------------------- paper table
-def test_paper_table_holds_only_the_known_values():
+#: the paper's Table 2, copied from the paper's text (section 4.6): (PI, SMC-SMDO) per index
+PAPER_TABLE2 = {"rise_time_s": (0.42, 0.21), "overshoot_pct": (6.8, 0.9), "steady_state_error_rpm": (28, 6),
+                "speed_drop_rpm": (185, 52), "recovery_time_s": (0.31, 0.12), "iq_ripple_a": (4.6, 1.7)}
+
+
+def test_paper_table_holds_all_twelve_values_of_the_paper():
     rows = load_paper_table2()
     known = {(r["metric"], c): v for r in rows for c, v in r["paper"].items() if v is not None}
-    assert known == {("rise_time_s", "smc-smdo"): 0.21, ("speed_drop_rpm", "pi"): 185,
-                     ("recovery_time_s", "pi"): 0.31}
+    assert known == {(m, c): v for m, pair in PAPER_TABLE2.items() for c, v in zip(("pi", "smc-smdo"), pair)}
 
 
 # ------------------------------------------------------------------------------------ reduced run
 @pytest.mark.timeout(120)
 def test_reduced_report_has_both_tables_and_its_figures(tmp_path):
-    path = write_report(tmp_path, progress=False, scenarios=["paper-speed-step", "paper-load-step"],
+    path = write_report(tmp_path, progress=False,
+                        scenarios=["paper-speed-step", "paper-load-step", "paper-current"],
                         controllers=["pi", "smc-smdo"], workers=1)
     assert path == tmp_path / "report.md"
     md = path.read_text(encoding="utf-8")
@@ -91,15 +96,34 @@ def test_reduced_report_has_both_tables_and_its_figures(tmp_path):
     assert "## 2. All controllers, all metrics" in md
     assert "PI: paper-style" in md and "PI: fair" in md and "SMC–SMDO: paper |" in md
     assert "## 6. Where our numbers differ from the paper" in md
-    # the paper's known PI drop sits next to ours; unknown paper values show as a dash
-    row = next(line for line in md.splitlines() if line.startswith("| Speed drop, 40 N*m load step"))
-    cells = [c.strip() for c in row.split("|")[1:-1]]
-    assert cells[2] == "185.0" and cells[5] == "—"
-    for fig in ("fig2_speed_step.png", "fig3_load_step.png"):
+    # all 12 of the paper's values, each next to our paper-style and fair numbers for the same controller
+    data = json.loads((tmp_path / "report.json").read_text(encoding="utf-8"))
+    table = md.split("## 1. The paper's Table 2")[1].split("###")[0]
+    rows = {r["metric"]: r for r in data["paper_table2"]}
+    for metric, (p_pi, p_smdo) in PAPER_TABLE2.items():
+        label = rows[metric]["label"]
+        line = next(ln for ln in table.splitlines() if ln.startswith(f"| {label} ["))
+        cells = [c.strip() for c in line.split("|")[1:-1]]
+        assert float(cells[2]) == pytest.approx(p_pi) and float(cells[5]) == pytest.approx(p_smdo), line
+        sc = rows[metric]["scenario"]
+        for col, ctrl, s in ((3, "pi", "paper"), (4, "pi", "fair"), (6, "smc-smdo", "paper"),
+                             (7, "smc-smdo", "fair")):
+            ours = data["metrics"][s][sc][ctrl][metric]
+            if ours is None:
+                assert cells[col] == "not settled within window", line
+            else:
+                assert float(cells[col]) == pytest.approx(ours, rel=0.01, abs=0.006), line
+    # the ratio table: the paper's own drop ratio 185/52 = 3.6x, ours from our two drops
+    ratios = md.split("### The paper's claims as ratios")[1].split("## 2.")[0]
+    drop = next(ln for ln in ratios.splitlines() if ln.startswith("| Speed drop"))
+    ours = (data["metrics"]["paper"]["paper-load-step"]["pi"]["speed_drop_rpm"]
+            / data["metrics"]["paper"]["paper-load-step"]["smc-smdo"]["speed_drop_rpm"])
+    assert "| 3.6× |" in drop and f"| {ours:.1f}× |" in drop
+    assert ("overstates" in drop) == (ours > 1.25 * 185 / 52)
+    for fig in ("fig2_speed_step.png", "fig3_load_step.png", "fig5_iq.png"):
         assert (tmp_path / fig).stat().st_size > 10_000
         assert f"]({fig})" in md
     assert not (tmp_path / "fig6_disturbance.png").exists()  # its scenario was not run
-    data = json.loads((tmp_path / "report.json").read_text(encoding="utf-8"))
     for s in ("paper", "fair"):
         m = data["metrics"][s]["paper-load-step"]["pi"]
         assert m["speed_drop_rpm"] > 0
