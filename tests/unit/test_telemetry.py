@@ -345,7 +345,7 @@ def test_unreachable_viewer_neither_blocks_nor_loses_the_file(tmp_path: Path) ->
 
 
 def test_live_stream_reaches_a_late_grpc_proxy_and_survives_its_death(tmp_path: Path, monkeypatch) -> None:
-    monkeypatch.setattr(T, "_VIEWER_RETRY_S", 0.2)
+    monkeypatch.setattr("hil.record.telemetry.viewer._VIEWER_RETRY_S", 0.2)
     port = free_port()
     live = tmp_path / "live.rrd"
     path = tmp_path / "f.rrd"
@@ -421,7 +421,7 @@ def test_view_without_display_says_how(tmp_path: Path, monkeypatch: pytest.Monke
     argv_file = tmp_path / "argv"
     fake.write_text(f"#!/bin/sh\necho \"$@\" > {argv_file}\n")
     fake.chmod(0o755)
-    monkeypatch.setattr(T, "rerun_cli", lambda: str(fake))
+    monkeypatch.setattr("hil.record.telemetry.reader.rerun_cli", lambda: str(fake))
     monkeypatch.setenv("DISPLAY", ":99")
     msg = T.view(path)
     assert msg.startswith(f"opened the Rerun viewer on {path}")
@@ -434,7 +434,7 @@ def test_view_without_display_says_how(tmp_path: Path, monkeypatch: pytest.Monke
 def test_only_telemetry_imports_rerun() -> None:
     offenders = []
     for py in (ROOT / "hil").rglob("*.py"):
-        if py.name == "telemetry.py":
+        if py.parent == ROOT / "hil" / "record" / "telemetry":  # the one package that may
             continue
         src = py.read_text(encoding="utf-8")
         if "import rerun" in src or "from rerun" in src:
