@@ -27,7 +27,7 @@ from hil.config import gain_set, load_plant_config
 from hil.control import make_controller, nominal_model
 from hil.app.replay import Replayer, load_frames, rerun_controller
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 DATA = ROOT / "tests" / "data"
 GOLDEN = DATA / "golden_smc_smdo_lockstep.log"
 GAINS = DATA / "golden_gains.yaml"

@@ -11,7 +11,7 @@ import pytest
 
 from hil.canbus.codec import DEFAULT_DBC, REQUIRED
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 BITRATE = 500_000
 
 

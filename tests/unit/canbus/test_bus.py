@@ -22,7 +22,7 @@ from hil.canbus import netns
 from hil.canbus.bus import BusSpec, FilteredBus, open_bus, parse_bus_spec, vcan_available
 from hil.errors import BusError, ConfigError
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 NETNS_OK = netns.can_create_netns()
 
 

@@ -18,7 +18,7 @@ from rerun.chunk import RrdReader
 from hil.record import telemetry as T
 from hil.errors import RecordingError
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 
 PLANT = [
     "speed/actual_rpm",
