@@ -129,23 +129,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = OneLineParser(
-        prog="hil", description="hil-ev: software HIL rig for an EV PMSM traction drive.")
-    add_plugin_arg(parser)
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-
-    p = sub.add_parser("sim", help="run a scenario in-process, lock-step, no bus",
-                       description="Run a scenario in-process in lock-step (same plant, controller and "
-                                   "frame quantisation as the daemons, no sockets) and print its metrics.")
-    p.add_argument("scenario", help="scenario name (config/scenarios/NAME.yaml) or path to a YAML file")
-    add_controller_args(p)
-    add_plant_args(p)
-    add_dbc_args(p)
-    p.add_argument("--out", metavar="DIR", help="write DIR/signals.npz")
-    p.add_argument("--json", action="store_true", help="print one JSON object with the metrics")
-    p.set_defaults(func=_cmd_sim)
-
+def _add_run_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="run a scenario with hil-plant and hil-ctrl as two processes over a bus",
                        epilog="Exit status: 0 a valid run; 3 the run finished and wrote every output but its "
                               "verdict is not valid (reasons in the output and result.json); 2 bad input or "
@@ -174,6 +158,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--restart-after", type=number(ge=0, le=3600), default=None, metavar="S",
                    help="drill: start a new hil-ctrl S seconds after killing it")
     p.set_defaults(func=_cmd_run)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = OneLineParser(
+        prog="hil", description="hil-ev: software HIL rig for an EV PMSM traction drive.")
+    add_plugin_arg(parser)
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("sim", help="run a scenario in-process, lock-step, no bus",
+                       description="Run a scenario in-process in lock-step (same plant, controller and "
+                                   "frame quantisation as the daemons, no sockets) and print its metrics.")
+    p.add_argument("scenario", help="scenario name (config/scenarios/NAME.yaml) or path to a YAML file")
+    add_controller_args(p)
+    add_plant_args(p)
+    add_dbc_args(p)
+    p.add_argument("--out", metavar="DIR", help="write DIR/signals.npz")
+    p.add_argument("--json", action="store_true", help="print one JSON object with the metrics")
+    p.set_defaults(func=_cmd_sim)
+
+    _add_run_parser(sub)
 
     p = sub.add_parser("run-all", help="the main job: every paper scenario x controller over the bus + report",
                        description="Run every paper scenario with every controller as a full HIL run over "
