@@ -13,7 +13,6 @@ from pathlib import Path
 import can
 import pytest
 
-from hil.record import canlog
 from hil.record.canlog import SUPPORTED_SUFFIXES, CanLogWriter, read_log
 from hil.errors import LogError
 
@@ -339,7 +338,7 @@ def test_disk_full_keeps_earlier_frames_readable(tmp_path: Path, suffix: str, mo
         buf = io.BufferedWriter(raw)
         return buf if binary else io.TextIOWrapper(buf, encoding="utf-8", newline="\n")
 
-    monkeypatch.setattr(canlog, "_open_file", opener)
+    monkeypatch.setattr("hil.record.canlog.writer._open_file", opener)
     w = CanLogWriter(path)
     for m in msgs[:1000]:
         w.write(m)
