@@ -26,9 +26,9 @@ from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from hil.canbus.e2e import COUNTER_MODULO
 from hil.config import BUS_FAULTS, FaultEvent
 
-COUNTER_MODULO = 16
 SKIP_STEP = 5  # > MaxDeltaCounter (3): every frame of a skip-counter window is out of sequence
 
 

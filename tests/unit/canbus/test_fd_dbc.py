@@ -16,7 +16,7 @@ from hil.canbus.e2e import E2EState
 from hil.errors import DbcError
 from tests.reference import e2e_crc
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,7 @@ import pytest
 from hil.canbus.busload import BusProfile, classical_frame_bits, fd_frame_bits, worst_case_load
 from hil.canbus.codec import FD_DBC, Codec
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 
 
 def stuff_bits(n: int) -> int:
