@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from pydantic import Field
 
-from hil.control.base import RAD_S_PER_RPM, ControlOutput, NominalModel, clamp
+from hil.control.base import RAD_S_PER_RPM, ControlOutput, NominalModel
 from hil.control.registry import ControllerSpec, Gains, register
 
 NAME = "toy-pi"
@@ -22,6 +22,10 @@ COLOR = "#ff00ff"  # a colour no built-in controller uses: the figure test looks
 class ToyGains(Gains):
     kp: float = Field(gt=0)  # A per rad/s
     ki: float = Field(ge=0)  # A per rad
+
+
+def _clamp(x: float, limit: float) -> float:
+    return max(-limit, min(limit, x))
 
 
 class ToyController:
@@ -37,8 +41,8 @@ class ToyController:
     def step(self, speed_ref_rpm: float, speed_rpm: float, iq_meas_a: float) -> ControlOutput:
         e = (speed_ref_rpm - speed_rpm) * RAD_S_PER_RPM
         lim = self.model.i_max_a
-        self.integ = clamp(self.integ + self.ki * self.model.ts_s * e, lim)
-        return ControlOutput(clamp(self.kp * e + self.integ, lim), 0.0, 0.0, 0.0)
+        self.integ = _clamp(self.integ + self.ki * self.model.ts_s * e, lim)
+        return ControlOutput(_clamp(self.kp * e + self.integ, lim), 0.0, 0.0, 0.0)
 
 
 def _linearise(g: ToyGains, model: NominalModel, _sign_gain: float):
