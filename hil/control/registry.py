@@ -18,8 +18,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel
 
+from hil.config import StrictModel
 from hil.control.base import NominalModel, SpeedController
 from hil.errors import ConfigError
 
@@ -29,10 +30,9 @@ if TYPE_CHECKING:
 NAME_RE = re.compile(r"^[a-z][a-z0-9-]{0,23}$")
 
 
-class Gains(BaseModel):
-    """Base of a controller's gain model: frozen, and an unknown key is an error (a typo is not ignored)."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
+class Gains(StrictModel):
+    """Base of a controller's gain model: the config's strict base (frozen, an unknown key is an error, a
+    typo is not ignored, and no inf/nan)."""
 
 
 @dataclass(frozen=True)
