@@ -3,7 +3,7 @@ plugin (``--plugin tests/plugins/toy_controller.py`` or ``HIL_PLUGINS``), to pro
 one module plus its gains (issue 8, item 4; its gains: :func:`tests.plugins.gains_file_with_toy`).
 
 ``toy-pi`` is a PI that integrates *before* it acts: I[k+1] = I[k] + ki*T*e[k], iq*[k] = kp*e[k] + I[k+1],
-with the integral clamped to the current limit (its anti-windup). Linear, it is a PI with
+with the integral clamped to the drive's current envelope (its anti-windup). Linear, it is a PI with
 kp' = kp + ki*T (the integral of the current sample acts at once) -- an independent check of its
 declared linearisation. With ki = 0 it is exactly the built-in PI with ki = 0.
 """
@@ -24,8 +24,8 @@ class ToyGains(Gains):
     ki: float = Field(ge=0)  # A per rad
 
 
-def _clamp(x: float, limit: float) -> float:
-    return max(-limit, min(limit, x))
+def _clamp(x: float, lo: float, hi: float) -> float:
+    return max(lo, min(hi, x))
 
 
 class ToyController:
@@ -40,9 +40,9 @@ class ToyController:
 
     def step(self, speed_ref_rpm: float, speed_rpm: float, iq_meas_a: float) -> ControlOutput:
         e = (speed_ref_rpm - speed_rpm) * RAD_S_PER_RPM
-        lim = self.model.i_max_a
-        self.integ = _clamp(self.integ + self.ki * self.model.ts_s * e, lim)
-        return ControlOutput(_clamp(self.kp * e + self.integ, lim), 0.0, 0.0, 0.0)
+        lo, hi = self.model.iq_limits(speed_rpm)  # the drive's envelope, shared by every controller
+        self.integ = _clamp(self.integ + self.ki * self.model.ts_s * e, lo, hi)
+        return ControlOutput(_clamp(self.kp * e + self.integ, lo, hi), 0.0, 0.0, 0.0)
 
 
 def _linearise(g: ToyGains, model: NominalModel, _sign_gain: float):
