@@ -22,6 +22,8 @@ from hil.daemon.lockstep import DONE_ID, HELLO, STEP_ID, handshake_cycle, handsh
 from hil.node.ctrl import CtrlNode
 from hil.realtime.stats import LatencyStats
 
+MAX_RX_PER_CYCLE = 64  # frames handled at most per cycle; a flood beyond it waits (bounded work per cycle)
+
 CTRL_SIGNALS = (
     "observer/d_hat_nm", "observer/sliding",
     "timing/ctrl/lateness_us", "timing/ctrl/compute_us", "timing/ctrl/round_trip_us",
@@ -50,6 +52,7 @@ class CtrlDaemon(DaemonBase):
         self.timing_peaks = PeakHold(2)  # lateness, compute
         self.t0 = 0.0
         self.step_k = -1  # lock-step: the last cycle the plant's handshake announced
+        self.rx_capped = 0  # cycles in which MAX_RX_PER_CYCLE frames came and the rest had to wait
 
     def _now(self) -> float:
         return time.monotonic() - self.t0
@@ -94,11 +97,21 @@ class CtrlDaemon(DaemonBase):
         assert self.bus is not None
         bus, node, cycle = self.bus, self.node, self.s.cycle_s
         end = None if self.s.duration_s is None else self.s.duration_s
+        window_end, handled = 0.0, 0
         while end is None or self._now() < end:
+            now = self._now()
+            if now >= window_end:
+                window_end, handled = now + cycle, 0
+            if handled >= MAX_RX_PER_CYCLE:  # a flood: sleep out the cycle so no lower-priority task (the
+                self.rx_capped += 1  # plant's safety reaction on this CPU) is starved; the rest waits
+                time.sleep(max(0.0, window_end - now))
+                self._tick(self._now())
+                continue
             due = node.next_due()
-            wait = cycle if due is None else min(max(0.0, due - self._now()), cycle)
+            wait = cycle if due is None else min(max(0.0, due - now), cycle)
             msg = bus.recv(wait)
             if msg is not None:
+                handled += 1
                 self._handle(msg)
             self._tick(self._now())
 
@@ -130,7 +143,8 @@ class CtrlDaemon(DaemonBase):
     # ------------------------------------------------------------------------------------------ outputs
     def node_stats(self) -> dict[str, Any]:
         return {"controller": self.node.loop.controller.name, "loop_lateness_us": self.lateness.to_dict(),
-                "compute_us": self.compute.to_dict(), **self.node.stats()}
+                "compute_us": self.compute.to_dict(), "rx_capped_cycles": self.rx_capped,
+                "own_id_frames_from_bus": getattr(self.bus, "own_id_foreign", 0), **self.node.stats()}
 
     def summary(self, result: str) -> str:
         n = self.node

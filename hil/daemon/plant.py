@@ -24,6 +24,8 @@ from hil.node.plant import CmdVerdict, PlantNode
 from hil.realtime.clock import DeadlineLoop, MonotonicClock
 from hil.realtime.stats import LatencyStats
 
+MAX_DRAIN = 64  # frames handled at most between waking and the tick (a flood waits for the next cycle)
+
 PLANT_SIGNALS = (
     "speed/actual_rpm", "speed/reference_rpm",
     "current/iq_a", "current/id_a", "current/iq_ref_a", "current/id_ref_a",
@@ -63,6 +65,7 @@ class PlantDaemon(DaemonBase):
         self.round_trip, self.round_trip_handled, self.frame_age = LatencyStats(), LatencyStats(), LatencyStats()
         self.fb_sent_at = [math.nan] * 16
         self.rx_frames = 0
+        self.drain_capped = 0  # cycles whose pre-tick drain stopped at MAX_DRAIN with frames still queued
         self.last = {"late": 0.0, "compute": 0.0, "rt": 0.0, "age": 0.0}
         self.timing_peaks = PeakHold(4)  # lateness, compute, round trip, frame age
 
@@ -122,9 +125,13 @@ class PlantDaemon(DaemonBase):
             # slept for: go on from the slot the clock is in, counting the ones passed over
             tick = loop.catch_up(loop.wait())
             k = min(tick.k, n - 1)
-            while (msg := bus.recv(0.0)) is not None:  # the last moments of the previous cycle
+            node.skip(k_done + 1, k)  # missed slots first, supervised in their own (simulated) time
+            for _ in range(MAX_DRAIN):  # the last moments of the previous cycle; bounded, so a flood can't
+                if (msg := bus.recv(0.0)) is None:  # hold back the tick (and its safe-state check)
+                    break
                 self._handle(msg, self._now())
-            node.skip(k_done + 1, k)
+            else:
+                self.drain_capped += 1
             for j in range(k_done + 1, k):
                 self._record(j, self._now())
             node.misses = loop.misses
@@ -176,7 +183,8 @@ class PlantDaemon(DaemonBase):
                 "round_trip_us": self.round_trip.to_dict(),
                 "round_trip_handled_us": self.round_trip_handled.to_dict(),
                 "frame_age_us": self.frame_age.to_dict(), "deadline_misses": loop.misses if loop else 0,
-                "rx_frames": self.rx_frames}
+                "rx_frames": self.rx_frames, "drain_capped_cycles": self.drain_capped,
+                "own_id_frames_from_bus": getattr(self.bus, "own_id_foreign", 0)}
 
     def summary(self, result: str) -> str:
         rt = self.round_trip.to_dict()

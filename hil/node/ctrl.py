@@ -28,6 +28,7 @@ from hil.canbus.e2e import COUNTER_MODULO, MAX_DELTA_COUNTER, E2EState
 from hil.config import FaultEvent
 from hil.control.base import SpeedController
 from hil.node.faults import TxFaults
+from hil.node.intrusion import IntrusionMonitor
 from hil.node.speed_loop import CTRL_RECORD_FIELDS, ControllerState, SpeedLoop
 from hil.node.tx import EventList, TxPath, WindowMax
 
@@ -108,6 +109,9 @@ class CtrlNode:
         self.fault_times: list[float] = []
         self.recoveries: list[float] = []
         self.events = EventList()
+        self.own_ids = {self.codec.frame_id(name): name for name in CTRL_MESSAGES}
+        watched = ("INV_Feedback", "VCU_SpeedRequest")
+        self.intrusion = IntrusionMonitor(periods_s={n: self.codec.cycle_time_s(n) for n in watched})
 
     # ------------------------------------------------------------------------------------------ facts
     @property
@@ -125,10 +129,21 @@ class CtrlNode:
     # ------------------------------------------------------------------------------------------ receive
     def on_frame(self, msg: can.Message, t: float) -> list[can.Message]:
         """Every received frame goes through here (arrival time ``t``); returns the frames to send now
-        (the command answering a valid feedback). This is the controller's one receive path."""
+        (the command answering a valid feedback). This is the controller's one receive path. A second
+        transmitter (one of the controller's own IDs from the bus, or two sequences on INV_Feedback or
+        VCU_SpeedRequest: :mod:`hil.node.intrusion`) means FAULT with a zero command at once, and neither
+        message is acted on while the intrusion lasts."""
+        own = self.own_ids.get(msg.arbitration_id) if not msg.is_extended_id else None
+        if own is not None:
+            return self._intrusion(self.intrusion.on_own_id(own, t), t)
         decoded, state = self.tracker.on_frame(msg, t)
         if decoded is None:
             return []
+        if decoded.name in ("VCU_SpeedRequest", "INV_Feedback"):
+            out = self._intrusion(self.intrusion.on_checked(decoded.name, state, decoded.counter,
+                                                            bytes(msg.data), t), t)
+            if self.intrusion.active(t):
+                return out
         if decoded.name == "VCU_SpeedRequest":
             if state is E2EState.OK:
                 self.loop.on_speed_request(decoded.values)
@@ -207,6 +222,18 @@ class CtrlNode:
         self._event(t, f"no valid feedback for {self.fb_timeout_s * 1e3:g} ms: FAULT, zero command")
         return self._status_frames(t)
 
+    def _intrusion(self, finding: str | None, t: float) -> list[can.Message]:
+        """A new intrusion (``finding``): an event, and FAULT with its zero command at once."""
+        if finding is None:
+            return []
+        self._event(t, finding)
+        if self.loop.state != ControllerState.RUN:
+            return []
+        self.loop.on_feedback_lost()
+        self.fault_times.append(self.cycles.t_sim(t))
+        self._event(t, "intrusion: FAULT, zero command")
+        return self._status_frames(t)
+
     def _status_frames(self, t: float) -> list[can.Message]:
         self.status_phased = False
         t_sim = self.scenario_time(t)
@@ -252,4 +279,5 @@ class CtrlNode:
             "faults_s": self.fault_times, "faults_applied": dict(self.faults.applied),
             "recoveries_s": self.recoveries,
             "events": self.events.to_list(),
+            **self.intrusion.stats(),
         }

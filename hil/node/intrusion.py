@@ -24,8 +24,10 @@ from hil.canbus.e2e import COUNTER_MODULO, MAX_DELTA_COUNTER, E2EState
 
 #: how long after the last finding a receiver stays in its safe reaction (and a new finding is a new event)
 HOLD_S = 0.05
-#: a conflicting frame and the accepted frame after it must come within this time to count as an alternation
-WINDOW_S = 0.003
+#: a conflicting frame and the accepted frame after it must come within this many of the message's periods
+#: (``periods_s``; 1 ms when not given) to count as an alternation
+WINDOW_PERIODS = 3
+WINDOW_S = WINDOW_PERIODS * 0.001
 #: alternations (conflict, then an accepted frame) that make a second transmitter
 ALTERNATIONS = 2
 
@@ -43,21 +45,23 @@ class _Sequence:
 class IntrusionMonitor:
     """Second-transmitter detection for the messages one node receives, and for its own IDs."""
 
-    own_ids: frozenset[int] = frozenset()
+    periods_s: dict[str, float] = field(default_factory=dict)  # each watched message's cycle time
     hold_s: float = HOLD_S
     frames: dict[str, int] = field(default_factory=dict)  # conflicting frames per message (or own-ID name)
     findings: list[tuple[float, str]] = field(default_factory=list)  # (time, text) of each new intrusion
     _seq: dict[str, _Sequence] = field(default_factory=dict)
     _t_last_finding: float = float("-inf")
 
-    def on_checked(self, name: str, state: E2EState, counter: int | None, data: bytes, t: float) -> str | None:
+    def on_checked(self, name: str, state: E2EState, counter: int | None, data: bytes,
+                   t: float) -> str | None:
         """Judge a frame of ``name`` after its E2E verdict ``state``; returns the finding's text (a new
         intrusion) or None. Call for every frame of the messages the node receives."""
         seq = self._seq.setdefault(name, _Sequence())
+        window = WINDOW_PERIODS * self.periods_s[name] if name in self.periods_s else WINDOW_S
         if state is E2EState.OK:
             found = None
-            if seq.t_conflict is not None and t - seq.t_conflict <= WINDOW_S:
-                if t - seq.t_alternation > 2 * WINDOW_S:
+            if seq.t_conflict is not None and t - seq.t_conflict <= window:
+                if t - seq.t_alternation > 2 * window:
                     seq.alternations = 0
                 seq.alternations += 1
                 seq.t_alternation = t

@@ -31,6 +31,7 @@ from hil.canbus.codec import Codec, RxTracker
 from hil.canbus.e2e import COUNTER_MODULO, MAX_DELTA_COUNTER, E2EState
 from hil.config import PlantConfig, Scenario
 from hil.node.faults import TxFaults
+from hil.node.intrusion import IntrusionMonitor
 from hil.node.plant_model import RECORD_FIELDS, InverterState, PlantModel, SensorFaults
 from hil.node.tx import EventList, FrameSchedule, TxPath, WindowMax
 
@@ -44,6 +45,7 @@ FAULT_CMD_TIMEOUT = 1 << 0
 FAULT_CMD_E2E = 1 << 1
 FAULT_VOLTAGE_LIMIT = 1 << 3
 FAULT_UNKNOWN_FRAMES = 1 << 5
+FAULT_INTRUSION = 1 << 6
 
 #: the plant's cyclic messages and their phase in cycles, in send order within a cycle (the speed request
 #: before the feedback: the controller takes the new reference into the step the feedback triggers; the
@@ -93,6 +95,9 @@ class PlantNode:
         self.resumes: list[float] = []
         self.skips: list[tuple[float, int]] = []  # (scenario time, slots) of each skip
         self.events = EventList()
+        self.own_ids = {self.codec.frame_id(name): name for name in PLANT_MESSAGES}
+        watched = ("MCU_CurrentCmd",)
+        self.intrusion = IntrusionMonitor(periods_s={n: self.codec.cycle_time_s(n) for n in watched})
 
     # ------------------------------------------------------------------------------------------ facts
     @property
@@ -117,10 +122,21 @@ class PlantNode:
     # ------------------------------------------------------------------------------------------ receive
     def on_frame(self, msg: can.Message, t: float) -> CmdVerdict:
         """Every received frame goes through here (arrival time ``t``): E2E verdict, stale echo, resync,
-        latch. This is the plant's one receive path."""
+        latch. This is the plant's one receive path. A second transmitter (a frame with one of the
+        plant's own IDs from the bus, or two sequences on MCU_CurrentCmd: :mod:`hil.node.intrusion`) puts
+        the plant in SAFE at once, and no command is acted on while the intrusion lasts."""
+        own = self.own_ids.get(msg.arbitration_id) if not msg.is_extended_id else None
+        if own is not None:
+            self._intrusion(self.intrusion.on_own_id(own, t), t)
+            return CmdVerdict.REJECTED
         decoded, state = self.tracker.on_frame(msg, t)
         if decoded is None or decoded.name != "MCU_CurrentCmd":
             return CmdVerdict.OTHER
+        finding = self.intrusion.on_checked(decoded.name, state, decoded.counter, bytes(msg.data), t)
+        self._intrusion(finding, t)
+        if self.intrusion.active(t):
+            self.resync_count = 0
+            return CmdVerdict.REJECTED
         if state is not E2EState.OK:
             self.cmd_e2e_errors += 1
             self.resync_count = 0
@@ -173,13 +189,20 @@ class PlantNode:
 
     def skip(self, first: int, stop: int) -> None:
         """Slots ``first..stop-1`` missed (the driver was not running): physics advances, no frames; the
-        feedback counter moves on with the cycles so a receiver sees the gap."""
+        feedback counter moves on with the cycles so a receiver sees the gap. Time-true: each missed slot
+        is supervised at its own node time, so a stall longer than the command timeout enters SAFE at
+        timeout + 1 cycle of simulated time instead of simulating the stale command through the stall.
+        (A driver calls this before it hands the frames that arrived meanwhile to :meth:`on_frame`.)"""
         if stop <= first:
             return
         if len(self.skips) < 10_000:
             self.skips.append((self.t_sim(first), stop - first))
         enc = self.tx.enc["INV_Feedback"]
         for j in range(first, stop):
+            if self._timed_out(self.t_sim(j)):
+                self.k_now = j
+                self._enter_safe(j, self.t_sim(j), f"no valid command for {self.cmd_timeout_s * 1e3:g} ms "
+                                                   "(the plant was stalled)")
             self.model.advance(j)
             enc.next_counter = (enc.next_counter + 1) % COUNTER_MODULO
 
@@ -190,14 +213,27 @@ class PlantNode:
             self.last_valid_cmd = t
         if k > 0 and not self.fresh and model.state == InverterState.RUN:
             self.stale_cycles += 1
-        if model.state == InverterState.RUN and t - self.last_valid_cmd > self.cmd_timeout_s:
-            model.enter_safe_state()
-            self.resync_count = 0
-            t_sim = self.t_sim(k)
-            self.safe_entries.append(t_sim)
-            self.safe_after_last_valid.append(t - self.last_valid_cmd)
-            self._event(t_sim, f"no valid command for {self.cmd_timeout_s * 1e3:g} ms: SAFE "
-                               "(gates blocked, torque 0)")
+        if self._timed_out(t):
+            self._enter_safe(k, t, f"no valid command for {self.cmd_timeout_s * 1e3:g} ms")
+
+    def _timed_out(self, t: float) -> bool:
+        return self.model.state == InverterState.RUN and t - self.last_valid_cmd > self.cmd_timeout_s
+
+    def _enter_safe(self, k: int, t: float, why: str) -> None:
+        self.model.enter_safe_state()
+        self.resync_count = 0
+        t_sim = self.t_sim(k)
+        self.safe_entries.append(t_sim)
+        self.safe_after_last_valid.append(t - self.last_valid_cmd)
+        self._event(t_sim, f"{why}: SAFE (gates blocked, torque 0)")
+
+    def _intrusion(self, finding: str | None, t: float) -> None:
+        """A new intrusion (``finding``): an event, and SAFE at once."""
+        if finding is None:
+            return
+        self._event(self.t_sim(self.k_now), finding)
+        if self.model.state == InverterState.RUN:
+            self._enter_safe(self.k_now, t, "intrusion")
 
     # ------------------------------------------------------------------------------------------ payloads
     def fault_bits(self) -> int:
@@ -211,6 +247,8 @@ class PlantNode:
             bits |= FAULT_VOLTAGE_LIMIT
         if self.tracker.unknown_frames:
             bits |= FAULT_UNKNOWN_FRAMES
+        if self.intrusion.findings:
+            bits |= FAULT_INTRUSION
         return bits
 
     def _payload(self, name: str, k: int, t: float) -> dict[str, Any]:
@@ -250,6 +288,7 @@ class PlantNode:
             "safe_state_entries_s": self.safe_entries, "resumes_s": self.resumes,
             "safe_after_last_valid_command_s": self.safe_after_last_valid,
             "events": self.events.to_list(),
+            **self.intrusion.stats(),
         }
 
     def e2e_state(self, t: float) -> E2EState:
