@@ -4,6 +4,9 @@ Kinds:
   flood    highest-priority frames (ID 0x000, 8 bytes) at --rate per second: bus load and arbitration pressure
   fuzz     random frames: random payloads and DLCs on the rig's own IDs, and random unknown IDs
   spoof    frames of --message with plausible payloads but a wrong CRC (a node impersonating another)
+  spoof-valid  a node that knows the protocol: after each genuine frame of --message, a frame with the next
+           alive counter and a valid CRC carrying --set values (default: iq* -40 A for MCU_CurrentCmd,
+           500 rpm for VCU_SpeedRequest); E2E alone cannot tell it from the genuine sender
   stale    replays the last frame it heard of --message again and again (a frozen counter)
 
 Frame-level faults of the daemons' own traffic (drop, delay, corrupt, counter, silence) belong to the sender
@@ -23,7 +26,8 @@ import can
 
 from hil.cli.common import EXIT_OK, OneLineParser, add_dbc_args, number, run_main
 
-KINDS = ("flood", "fuzz", "spoof", "stale")
+KINDS = ("flood", "fuzz", "spoof", "spoof-valid", "stale")
+SPOOF_DEFAULTS = {"MCU_CurrentCmd": {"CurrentCmd_IqRef": -40.0}, "VCU_SpeedRequest": {"SpeedReq_Speed": 500.0}}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -39,6 +43,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="message for spoof/stale (default MCU_CurrentCmd)")
     p.add_argument("--delay", type=number(ge=0, le=3600), default=0.0, metavar="S", help="wait S seconds before starting")
     p.add_argument("--seed", type=number(integer=True), default=0, help="random seed (fuzz, spoof)")
+    p.add_argument("--after", type=number(ge=0, integer=True), default=0, metavar="N",
+                   help="spoof-valid: let N genuine frames of --message pass before answering them")
+    p.add_argument("--set", action="append", default=[], metavar="SIGNAL=VALUE",
+                   help="spoof-valid: a signal value the rogue frames carry (repeatable)")
     add_dbc_args(p)
     return p
 
@@ -49,8 +57,10 @@ def _body(args: argparse.Namespace) -> int:
     from hil.errors import ConfigError
 
     codec = Codec(dbc_path(args.dbc, args.fd))
-    if args.kind in ("spoof", "stale") and args.message not in codec.message_names:
+    if args.kind in ("spoof", "spoof-valid", "stale") and args.message not in codec.message_names:
         raise ConfigError(f"--message {args.message!r}: not in the DBC (known: {', '.join(codec.message_names)})")
+    if args.kind == "spoof-valid":
+        return _spoof_valid(args, codec)
     rng = random.Random(args.seed)
     our_ids = [codec.frame_id(n) for n in codec.message_names]
     bus = open_bus(args.bus, fd=codec.profile.is_fd)
@@ -103,6 +113,63 @@ def _body(args: argparse.Namespace) -> int:
     finally:
         bus.shutdown()
     print(f"hil fault: {args.kind}: sent {sent} frames in {time.monotonic() - t0:.2f} s"
+          + (f", {errors} send errors" if errors else ""))
+    return EXIT_OK
+
+
+def _overrides(args: argparse.Namespace, codec) -> dict[str, float]:
+    from hil.errors import ConfigError
+
+    values = dict(SPOOF_DEFAULTS.get(args.message, {}))
+    known = {sig.name for sig in codec.db.get_message_by_name(args.message).signals}
+    for item in args.set:
+        name, sep, text = item.partition("=")
+        try:
+            value = float(text)
+        except ValueError:
+            value = float("nan")
+        if not sep or value != value or abs(value) == float("inf"):
+            raise ConfigError(f"--set {item!r}: expected SIGNAL=NUMBER")
+        if name not in known:
+            raise ConfigError(f"--set {item!r}: {args.message} has no signal {name!r}")
+        values[name] = value
+    return values
+
+
+def _spoof_valid(args: argparse.Namespace, codec) -> int:
+    """Answer each genuine frame of --message with a rogue one: next counter, valid CRC, --set values."""
+    from hil.canbus.bus import open_bus
+    from hil.canbus.e2e import COUNTER_MODULO
+
+    overrides = _overrides(args, codec)
+    target, enc = codec.frame_id(args.message), codec.encoder(args.message)
+    # its own ID is the genuine sender's too: only the echoes of its own frames are dropped (udp_multicast)
+    bus = open_bus(args.bus, fd=codec.profile.is_fd, own_tx_ids={target})
+    sent = errors = heard = 0
+    t0 = time.monotonic()
+    try:
+        time.sleep(args.delay)
+        print(f"hil fault: spoof-valid: listening for {args.message}", file=sys.stderr, flush=True)
+        t0 = time.monotonic()
+        while sent < args.count and (left := args.duration - (time.monotonic() - t0)) > 0:
+            genuine = bus.recv(min(left, 0.1))
+            if genuine is None or genuine.arbitration_id != target or genuine.is_extended_id:
+                continue
+            decoded = codec.decode(genuine)
+            if decoded is None or decoded.counter is None or not decoded.crc_ok:
+                continue
+            heard += 1
+            if heard <= args.after:
+                continue
+            rogue = enc.encode({**decoded.values, **overrides}, counter=(decoded.counter + 1) % COUNTER_MODULO)
+            try:
+                bus.send(rogue, timeout=0.001)
+                sent += 1
+            except (can.CanError, OSError):
+                errors += 1
+    finally:
+        bus.shutdown()
+    print(f"hil fault: spoof-valid: sent {sent} frames of {args.message} in {time.monotonic() - t0:.2f} s"
           + (f", {errors} send errors" if errors else ""))
     return EXIT_OK
 

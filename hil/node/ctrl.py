@@ -111,6 +111,7 @@ class CtrlNode:
         self.events = EventList()
         self.own_ids = {self.codec.frame_id(name): name for name in CTRL_MESSAGES}
         watched = ("INV_Feedback", "VCU_SpeedRequest")
+        self.request_doubtful = False  # an intrusion on VCU_SpeedRequest: wait for a request after it
         self.intrusion = IntrusionMonitor(periods_s={n: self.codec.cycle_time_s(n) for n in watched})
 
     # ------------------------------------------------------------------------------------------ facts
@@ -135,18 +136,24 @@ class CtrlNode:
         message is acted on while the intrusion lasts."""
         own = self.own_ids.get(msg.arbitration_id) if not msg.is_extended_id else None
         if own is not None:
-            return self._intrusion(self.intrusion.on_own_id(own, t), t)
+            return self._intrusion(self.intrusion.on_own_id(own, t, self.cycles.t_sim(t)), t)
         decoded, state = self.tracker.on_frame(msg, t)
         if decoded is None:
             return []
         if decoded.name in ("VCU_SpeedRequest", "INV_Feedback"):
-            out = self._intrusion(self.intrusion.on_checked(decoded.name, state, decoded.counter,
-                                                            bytes(msg.data), t), t)
+            finding = self.intrusion.on_checked(decoded.name, state, decoded.counter, bytes(msg.data), t,
+                                                self.cycles.t_sim(t))
+            if finding is not None and decoded.name == "VCU_SpeedRequest":
+                self.request_doubtful = True  # the held reference may be the rogue's
+            out = self._intrusion(finding, t)
             if self.intrusion.active(t):
                 return out
         if decoded.name == "VCU_SpeedRequest":
             if state is E2EState.OK:
                 self.loop.on_speed_request(decoded.values)
+                self.request_doubtful = False
+            return []
+        if self.request_doubtful:  # no answer (FAULT holds) until a speed request after the intrusion
             return []
         if decoded.name != "INV_Feedback":
             return []

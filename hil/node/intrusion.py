@@ -28,8 +28,10 @@ HOLD_S = 0.05
 #: (``periods_s``; 1 ms when not given) to count as an alternation
 WINDOW_PERIODS = 3
 WINDOW_S = WINDOW_PERIODS * 0.001
-#: alternations (conflict, then an accepted frame) that make a second transmitter
+#: alternations (conflict, then an accepted frame) that make a second transmitter, within MEMORY_PERIODS
+#: periods of each other (a controller in FAULT sends only every 10 ms: the rogue's pattern is slower then)
 ALTERNATIONS = 2
+MEMORY_PERIODS = 25
 
 
 @dataclass
@@ -53,21 +55,22 @@ class IntrusionMonitor:
     _t_last_finding: float = float("-inf")
 
     def on_checked(self, name: str, state: E2EState, counter: int | None, data: bytes,
-                   t: float) -> str | None:
-        """Judge a frame of ``name`` after its E2E verdict ``state``; returns the finding's text (a new
-        intrusion) or None. Call for every frame of the messages the node receives."""
+                   t: float, stamp: float | None = None) -> str | None:
+        """Judge a frame of ``name`` after its E2E verdict ``state`` at node time ``t``; returns the
+        finding's text (a new intrusion) or None. Call for every frame of the messages the node receives.
+        ``stamp``: the time to report a finding at (scenario time), if not ``t``."""
         seq = self._seq.setdefault(name, _Sequence())
         window = WINDOW_PERIODS * self.periods_s[name] if name in self.periods_s else WINDOW_S
         if state is E2EState.OK:
             found = None
             if seq.t_conflict is not None and t - seq.t_conflict <= window:
-                if t - seq.t_alternation > 2 * window:
+                if t - seq.t_alternation > MEMORY_PERIODS * window / WINDOW_PERIODS:
                     seq.alternations = 0
                 seq.alternations += 1
                 seq.t_alternation = t
                 if seq.alternations >= ALTERNATIONS:
                     found = self._found(name, t, f"accepted frames alternate with conflicting ones "
-                                                 f"(counter {counter})")
+                                                 f"(counter {counter})", stamp)
             seq.counter, seq.data, seq.t_conflict = counter, bytes(data), None
             return found
         if counter is None or seq.counter is None:
@@ -81,18 +84,18 @@ class IntrusionMonitor:
                 self.frames[name] = self.frames.get(name, 0) + 1
         return None
 
-    def on_own_id(self, name: str, t: float) -> str | None:
+    def on_own_id(self, name: str, t: float, stamp: float | None = None) -> str | None:
         """A frame with one of this node's own IDs arrived from the bus (someone else sends it)."""
-        return self._found(name, t, "a frame with this node's own ID arrived from the bus")
+        return self._found(name, t, "a frame with this node's own ID arrived from the bus", stamp)
 
-    def _found(self, name: str, t: float, why: str) -> str | None:
+    def _found(self, name: str, t: float, why: str, stamp: float | None = None) -> str | None:
         self.frames[name] = self.frames.get(name, 0) + 1
         new = t - self._t_last_finding > self.hold_s
         self._t_last_finding = t
         if not new:
             return None
         text = f"intrusion on {name}: {why} (a second transmitter)"
-        self.findings.append((t, text))
+        self.findings.append((t if stamp is None else stamp, text))
         return text
 
     def active(self, t: float) -> bool:
