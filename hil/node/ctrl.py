@@ -136,13 +136,13 @@ class CtrlNode:
         message is acted on while the intrusion lasts."""
         own = self.own_ids.get(msg.arbitration_id) if not msg.is_extended_id else None
         if own is not None:
-            return self._intrusion(self.intrusion.on_own_id(own, t, self.cycles.t_sim(t)), t)
+            return self._intrusion(self.intrusion.on_own_id(own, t, self.scenario_time(t)), t)
         decoded, state = self.tracker.on_frame(msg, t)
         if decoded is None:
             return []
         if decoded.name in ("VCU_SpeedRequest", "INV_Feedback"):
             finding = self.intrusion.on_checked(decoded.name, state, decoded.counter, bytes(msg.data), t,
-                                                self.cycles.t_sim(t))
+                                                self.scenario_time(t))
             if finding is not None and decoded.name == "VCU_SpeedRequest":
                 self.request_doubtful = True  # the held reference may be the rogue's
             out = self._intrusion(finding, t)
@@ -237,7 +237,7 @@ class CtrlNode:
         if self.loop.state != ControllerState.RUN:
             return []
         self.loop.on_feedback_lost()
-        self.fault_times.append(self.cycles.t_sim(t))
+        self.fault_times.append(self.scenario_time(t))
         self._event(t, "intrusion: FAULT, zero command")
         return self._status_frames(t)
 
