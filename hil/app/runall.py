@@ -36,6 +36,8 @@ def _run_until_valid(opts: RunOptions, progress: Callable[[str], None]) -> dict[
     attempts: list[dict[str, Any]] = []
     for attempt in range(1, MAX_ATTEMPTS + 1):
         res = run(opts)
+        if res["interrupted"]:  # that run's outputs are written; the rest of the job is not wanted
+            raise KeyboardInterrupt
         attempts.append({"attempt": attempt, **res["verdict"]})
         if res["verdict"]["valid"]:
             break

@@ -147,3 +147,28 @@ def format_metrics(metrics: dict[str, float | None]) -> str:
         shown = "n/a (not exercised)" if val is None else f"{val:.4g}"
         lines.append(f"  {key:<{width}}  {shown}")
     return "\n".join(lines)
+
+
+def daemon_main(body: Callable[[argparse.Namespace], int],
+                parser: argparse.ArgumentParser | Callable[[], argparse.ArgumentParser],
+                argv: Sequence[str] | None) -> int:
+    """:func:`run_main` for a daemon process: it ends when its parent dies (PR_SET_PDEATHSIG), and a stop
+    signal during start-up waits until its outputs are open (then the daemon stops and closes them)."""
+    from hil.app.lifecycle import defer_stop_signals, end_with_parent, release_stop_signals
+
+    if argv is not None:  # called in-process (tests): leave the caller's signals alone
+        return run_main(body, parser, argv)
+    end_with_parent()
+    defer_stop_signals()
+    try:
+        return run_main(body, parser, argv)
+    finally:
+        release_stop_signals()
+
+
+def run_daemon(daemon: Any, prog: str) -> int:
+    """Run a daemon; each output it could not write is one line on stderr (exit code 2)."""
+    rc = daemon.run()
+    for err in daemon.output_errors:
+        print(f"{prog}: error: {' '.join(str(err).split())}", file=sys.stderr)
+    return rc

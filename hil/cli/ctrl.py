@@ -8,7 +8,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from hil.canbus.codec import dbc_path
-from hil.cli.common import OneLineParser, add_controller_args, add_plant_args, check_outputs, number, run_main
+from hil.cli.common import OneLineParser, add_controller_args, add_plant_args, check_outputs, daemon_main, number, run_daemon
 from hil.daemon.args import add_common_daemon_args, outputs_from_args, rt_from_args
 from hil.daemon.common import Say
 
@@ -48,11 +48,11 @@ def _body(args: argparse.Namespace) -> int:
     settings = CtrlSettings(bus=args.bus, faults=faults, lockstep=args.lockstep, fb_timeout_s=args.fb_timeout_ms / 1e3,
                             duration_s=args.duration, cycle_s=1.0 / cfg.simulation.cycle_hz, dbc=str(dbc_path(args.dbc, args.fd)),
                             rt=rt_from_args(args), outputs=outputs_from_args(args))
-    return CtrlDaemon(controller, settings, Say("hil-ctrl", args.quiet)).run()
+    return run_daemon(CtrlDaemon(controller, settings, Say("hil-ctrl", args.quiet)), "hil-ctrl")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return run_main(_body, build_parser, argv)
+    return daemon_main(_body, build_parser, argv)
 
 
 if __name__ == "__main__":

@@ -76,27 +76,52 @@ def _cmd_run(args: argparse.Namespace) -> int:
                       config=Path(args.config) if args.config else None, rt=args.rt,
                       rrd=not args.no_rrd, rerun_connect=args.rerun_connect,
                       kill_ctrl_at_s=args.kill_ctrl_at, restart_after_s=args.restart_after, twin=args.twin,
-                      dbc=args.dbc, fd=args.fd)
+                      dbc=args.dbc, fd=args.fd, stop=_EARLY_STOP)
     say = (lambda s: print(f"hil run: {s}", file=_sys.stderr, flush=True)) if not args.json else None
     result = run(opts, progress=say)
     if args.json:
         print_json(result)
     else:
-        print(f"{result['scenario']} / {result['controller']} over {result['bus']} ({result['mode']})")
+        _print_run(result)
+    return _run_exit_code(result)
+
+
+def _print_run(result: dict) -> None:
+    print(f"{result['scenario']} / {result['controller']} over {result['bus']} ({result['mode']})")
+    if result["metrics"] is not None:
         print(format_metrics(result["metrics"]))
-        t = result["timing"]
-        print(f"  loop lateness p50/p99/max  {t['loop_lateness_us']['p50']}/{t['loop_lateness_us']['p99']}/"
-              f"{t['loop_lateness_us']['max']} us")
-        print(f"  round trip p50/p99/max     {t['round_trip_us']['p50']}/{t['round_trip_us']['p99']}/"
-              f"{t['round_trip_us']['max']} us")
-        load = "n/a (lock-step)" if t["bus_load_pct"] is None else f"{t['bus_load_pct']} %"
-        print(f"  deadline misses {t['deadline_misses']}, frames lost {t['frames_lost']}, bus load {load} "
-              f"({result['can']['profile']}; worst case of the DBC {result['can']['worst_case_load_pct']} %)")
-        for key, path in result["outputs"].items():
-            print(f"  {key}: {path}")
-        v = result["verdict"]
-        print("  verdict: valid" if v["valid"] else "  verdict: NOT VALID\n" + "\n".join(
-            f"    - {r}" for r in v["reasons"]))
+    t = result["timing"]
+    print(f"  loop lateness p50/p99/max  {t['loop_lateness_us']['p50']}/{t['loop_lateness_us']['p99']}/"
+          f"{t['loop_lateness_us']['max']} us")
+    print(f"  round trip p50/p99/max     {t['round_trip_us']['p50']}/{t['round_trip_us']['p99']}/"
+          f"{t['round_trip_us']['max']} us")
+    load = "n/a (lock-step)" if t["bus_load_pct"] is None else f"{t['bus_load_pct']} %"
+    print(f"  deadline misses {t['deadline_misses']}, frames lost {t['frames_lost']}, bus load {load} "
+          f"({result['can']['profile']}; worst case of the DBC {result['can']['worst_case_load_pct']} %)")
+    for key, path in result["outputs"].items():
+        print(f"  {key}: {path}")
+    v = result["verdict"]
+    print("  verdict: valid" if v["valid"] else "  verdict: NOT VALID\n" + "\n".join(
+        f"    - {r}" for r in v["reasons"]))
+
+
+def _run_exit_code(result: dict) -> int:
+    """130/143 when a signal stopped the run (outputs written all the same), 2 when an output could not be
+    written (one line naming the file), 3 when the verdict says not valid (e.g. a daemon died), else 0."""
+    from hil.cli.common import EXIT_USAGE
+
+    if result["output_errors"]:
+        print(f"hil run: error: {' '.join(result['output_errors'][0].split())}"
+              + (f" (+{len(result['output_errors']) - 1} more in result.json)"
+                 if len(result["output_errors"]) > 1 else ""), file=sys.stderr)
+    if result["interrupted"]:
+        print(f"hil run: {result['interrupted']}: stopped both daemons; outputs written "
+              f"({', '.join(result['outputs'])})", file=sys.stderr)
+        return 130 if result["interrupted"] == "SIGINT" else 143
+    if result["output_errors"]:
+        return EXIT_USAGE
+    for fault in result["run_faults"]:
+        print(f"hil run: fault of the run: {fault}", file=sys.stderr)
     return EXIT_OK if result["verdict"]["valid"] else EXIT_INVALID
 
 
@@ -224,10 +249,20 @@ def _fault_main(rest: list[str]) -> int:
     return fault_main(rest)
 
 
+#: ``hil run`` notes SIGINT/SIGTERM from its first moment on (see hil.app.runner.run)
+_EARLY_STOP = None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    global _EARLY_STOP
     args = list(sys.argv[1:] if argv is None else argv)
     if args[:1] == ["fault"]:  # its own parser, options and all
         return _fault_main(args[1:])
+    if args[:1] == ["run"] and argv is None:
+        from hil.app.lifecycle import StopSignals
+
+        with StopSignals() as _EARLY_STOP:
+            return run_main(lambda a: a.func(a), build_parser, args, prog="hil")
     return run_main(lambda a: a.func(a), build_parser, args, prog="hil")
 
 

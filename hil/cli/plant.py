@@ -8,7 +8,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from hil.canbus.codec import dbc_path
-from hil.cli.common import OneLineParser, add_plant_args, add_plugin_arg, check_outputs, number, run_main
+from hil.cli.common import (OneLineParser, add_plant_args, add_plugin_arg, check_outputs, daemon_main, number,
+                            run_daemon)
 from hil.daemon.args import add_common_daemon_args, outputs_from_args, rt_from_args
 from hil.daemon.common import Say
 
@@ -49,11 +50,11 @@ def _body(args: argparse.Namespace) -> int:
                              resync_frames=args.resync_frames, wait_peer_s=args.wait_peer, dbc=str(dbc_path(args.dbc, args.fd)),
                              started_file=args.started_file, rt=rt_from_args(args),
                              outputs=outputs_from_args(args))
-    return PlantDaemon(cfg, scenario, settings, Say("hil-plant", args.quiet)).run()
+    return run_daemon(PlantDaemon(cfg, scenario, settings, Say("hil-plant", args.quiet)), "hil-plant")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return run_main(_body, build_parser, argv)
+    return daemon_main(_body, build_parser, argv)
 
 
 if __name__ == "__main__":

@@ -18,6 +18,7 @@ from hil.canbus.bus import open_bus
 from hil.canbus.codec import DEFAULT_DBC, Codec
 from hil.daemon.common import (DaemonOutputs, EventLog, RtChoice, Say, Stop, TxCounter, block_stop_signals,
                                install_stop_handlers, send)
+from hil.app.lifecycle import release_stop_signals
 from hil.daemon.outputs import finish_outputs, open_outputs
 from hil.errors import BusError, PeerLostError
 
@@ -51,11 +52,13 @@ class DaemonBase:
         self.rt_report: Any = None
         self.t_start = 0.0
         self.rx_frames = 0
+        self.output_errors: list[str] = []  # outputs that could not be written (exit code 2)
 
     # ------------------------------------------------------------------------------------------ edges
     def _open(self, tx_ids: frozenset[int], signals: tuple[str, ...], *, blueprint: bool) -> None:
         self.bus = open_bus(self.s.bus, own_tx_ids=tx_ids, fd=self.codec.profile.is_fd)
         self.rec, self.log = open_outputs(self.s.outputs, signals, blueprint=blueprint)
+        release_stop_signals()  # outputs are open: a stop that came during start-up is handled now
         self.event.rec = self.rec
 
     def _apply_rt(self) -> None:
@@ -124,7 +127,7 @@ class DaemonBase:
         finally:
             block_stop_signals()
             self._finish(result)
-        return 0
+        return 2 if self.output_errors else 0
 
     def _start(self) -> None:
         raise NotImplementedError
@@ -160,8 +163,8 @@ class DaemonBase:
 
     def _finish(self, result: str) -> None:
         self.forward_events(self.node)
-        errors = finish_outputs(self.s.outputs, self.record(), self.rec, self.log, self.bus, self.rt_report,
-                                lambda: self.stats(result))
+        errors = self.output_errors = finish_outputs(self.s.outputs, self.record(), self.rec, self.log, self.bus,
+                                                     self.rt_report, lambda: self.stats(result))
         if not self.t_start:  # never got going (bus or peer problem): the error line says it all
             return
         self.say(self.summary(result))

@@ -71,6 +71,8 @@ def close_outputs(out: DaemonOutputs, record: dict[str, Any], rec: Any, log: Any
                 closer.close()
             except Exception as exc:  # noqa: BLE001 - report, keep closing the rest
                 errors.append(f"{what}: {exc}")
+            if getattr(closer, "error", None) is not None:  # the CAN log keeps its last good flush, says so
+                errors.append(f"{what}: {closer.error}")
     if bus is not None:
         bus.shutdown()
     return errors

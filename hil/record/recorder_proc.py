@@ -14,6 +14,7 @@ child notices, drains and closes the file too. Rows are never blocked on; if the
 
 from __future__ import annotations
 
+import atexit
 import multiprocessing as mp
 import os
 import signal
@@ -26,8 +27,10 @@ from typing import Any
 import numpy as np
 
 from hil.errors import RecordingError
+from hil.record.outputs import remove_partial
 
 DRAIN_PERIOD_S = 0.1
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 _HDR = 4  # int64 header: write count, closed flag, child ready, child done
 
 
@@ -43,26 +46,52 @@ class RecorderProcess:
         self.signals = tuple(signals)
         self.width = len(self.signals) + 1
         self.capacity = capacity
-        nbytes = 8 * (_HDR + capacity * self.width)
-        self._shm = shared_memory.SharedMemory(create=True, size=nbytes)
+        self._rrd_path = Path(rrd_path) if rrd_path is not None else None
+        # stop signals held while the child and its shared memory come to be: a stop now would orphan them.
+        # (This also undoes multiprocessing's resource tracker, which unblocks SIGINT/SIGTERM when it starts,
+        # so a daemon that defers stop signals during start-up keeps deferring them.)
+        old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+        try:
+            self._start_child(recording_id, rrd_path, connect, blueprint, decimation)
+        except BaseException:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
+            raise
+        try:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
+            self._wait_started(rrd_path)
+        except BaseException:  # a stop signal during start-up: the child still closes its file, never hangs
+            self.close(raise_errors=False)
+            raise
+
+    def _start_child(self, recording_id: str, rrd_path: Path | None, connect: str | None, blueprint: bool,
+                     decimation: dict[str, int] | None) -> None:
+        capacity = self.capacity
+        self._shm = shared_memory.SharedMemory(create=True, size=8 * (_HDR + capacity * self.width))
         self._hdr = np.ndarray((_HDR,), dtype=np.int64, buffer=self._shm.buf)
         self._hdr[:] = 0
         self._ring = np.ndarray((capacity, self.width), dtype=np.float64, buffer=self._shm.buf, offset=8 * _HDR)
         self._n = 0
         ctx = mp.get_context("spawn")
         self._events: Any = ctx.Queue()
+        self._outcome, child_end = ctx.Pipe(duplex=False)
         self._proc = ctx.Process(target=_child_main, name="hil-recorder", daemon=False, args=(
             self._shm.name, self.signals, capacity, recording_id, str(rrd_path) if rrd_path else None,
-            connect, blueprint, self._events, os.getpid(), decimation))
-        self._proc.start()
+            connect, blueprint, self._events, os.getpid(), decimation, child_end))
         self._closed = False
+        self._proc.start()
+        child_end.close()
+        _LIVE.add(self)
+        _register_atexit()
+
+    def _wait_started(self, rrd_path: Path | None) -> None:
         deadline = time.monotonic() + 60.0
         while self._hdr[2] == 0:
             if not self._proc.is_alive():
                 raise RecordingError(f"{rrd_path}: the recorder process failed to start "
                                      f"(exit code {self._proc.exitcode})")
             if time.monotonic() > deadline:
-                raise RecordingError("the recorder process did not start within 60 s")
+                raise RecordingError(f"{rrd_path or 'viewer stream'}: the recorder process did not start "
+                                     "within 60 s")
             time.sleep(0.01)
 
     def log(self, t_s: float, values: Sequence[float]) -> None:
@@ -76,19 +105,33 @@ class RecorderProcess:
     def event(self, t_s: float, text: str, level: str = "WARN") -> None:
         self._events.put((t_s, text, level))
 
-    def close(self, timeout_s: float = 60.0) -> None:
+    def close(self, timeout_s: float = 60.0, *, raise_errors: bool = True) -> None:
+        """Let the child drain every row, close the file (footer) and check it. Raises RecordingError if the
+        file could not be completed (it is then removed: never left corrupt), unless ``raise_errors`` is off."""
         if self._closed:
             return
         self._closed = True
+        _LIVE.discard(self)
         self._hdr[1] = 1
         self._proc.join(timeout_s)
         if self._proc.is_alive():
-            self._proc.terminate()
+            self._proc.kill()  # the child ignores SIGTERM by design
             self._proc.join(5)
+        try:
+            problem = self._outcome.recv() if self._outcome.poll() else None
+        except (EOFError, OSError):  # the child ended without a word (killed)
+            problem = None
+        if problem is None and self._proc.exitcode != 0:
+            problem = f"the recorder process ended with exit code {self._proc.exitcode}"
+            if self._rrd_path is not None and remove_partial(self._rrd_path):  # killed mid-write: never corrupt
+                problem = f"{self._rrd_path}: {problem}; the partial file was removed"
+        self._outcome.close()
         self._events.close()
         del self._hdr, self._ring
         self._shm.close()
         self._shm.unlink()
+        if problem and raise_errors:
+            raise RecordingError(problem)
 
     def __enter__(self) -> RecorderProcess:
         return self
@@ -97,9 +140,26 @@ class RecorderProcess:
         self.close()
 
 
+_LIVE: set[RecorderProcess] = set()
+_ATEXIT: list[bool] = []
+
+
+def _register_atexit() -> None:
+    """Close recorders the program forgot (e.g. a stop signal between start and assignment) at exit. Registered
+    after multiprocessing's own exit hook, so it runs before that one joins the (still running) child."""
+    if not _ATEXIT:
+        _ATEXIT.append(True)
+        atexit.register(_close_forgotten)
+
+
+def _close_forgotten() -> None:
+    for rec in list(_LIVE):
+        rec.close(timeout_s=20.0, raise_errors=False)
+
+
 def _child_main(shm_name: str, signals: tuple[str, ...], capacity: int, recording_id: str,
                 rrd_path: str | None, connect: str | None, blueprint: bool, events: Any,
-                parent_pid: int, decimation: dict[str, int] | None = None) -> None:
+                parent_pid: int, decimation: dict[str, int] | None = None, outcome: Any = None) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when we stop
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     from hil.record.telemetry import Recorder
@@ -133,6 +193,32 @@ def _child_main(shm_name: str, signals: tuple[str, ...], capacity: int, recordin
             time.sleep(DRAIN_PERIOD_S)
     finally:
         rec.close()
+        problem = _check_file(rec, rrd_path)
+        if outcome is not None:
+            outcome.send(problem)
+            outcome.close()
         hdr[3] = 1
         del hdr, ring
         shm.close()
+
+
+def _check_file(rec: Any, rrd_path: str | None) -> str | None:
+    """After closing: None if the .rrd is whole (``rerun rrd verify``), else why; a broken file is removed.
+    The SDK's file sink does not report a full disk itself, so the file is checked, not the sink."""
+    if rrd_path is None:
+        return str(rec.error) if rec.error else None
+    from hil.record.telemetry import verify_recording
+
+    ok, why = verify_recording(Path(rrd_path))
+    if ok and rec.error is None:
+        return None
+    removed = remove_partial(Path(rrd_path))
+    reason = str(rec.error) if rec.error else "not a whole recording (rerun rrd verify failed)"
+    if os.path.isdir(os.path.dirname(rrd_path) or "."):
+        try:
+            st = os.statvfs(os.path.dirname(rrd_path) or ".")
+            if st.f_bavail == 0:
+                reason = "no space left on the device"
+        except OSError:
+            pass
+    return f"{rrd_path}: {reason}" + ("; the partial file was removed" if removed else "")
