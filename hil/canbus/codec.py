@@ -22,7 +22,7 @@ import cantools
 
 from hil.canbus.busload import FD_LENGTHS, BusProfile, worst_case_load
 from hil.canbus.e2e import COUNTER_MODULO, E2EChecker, E2EState, crc8
-from hil.canbus.message import IDENTITY, LINEAR, MessageInfo
+from hil.canbus.message import MessageInfo, scaled
 from hil.errors import DbcError
 
 __all__ = ["DEFAULT_DBC", "FD_DBC", "FD_ENV", "REQUIRED", "Codec", "Encoder", "Quantiser", "Decoded", "RxTracker",
@@ -189,12 +189,7 @@ class Quantiser:
         """Quantise ``values`` exactly as the bus would (see the class docstring)."""
         out: dict[str, Any] = {}
         for raw, (name, kind, scale, offset, conv) in zip(self.info.raws(values), self._plan):
-            if kind == LINEAR:
-                out[name] = raw * scale + offset
-            elif kind == IDENTITY:
-                out[name] = raw
-            else:
-                out[name] = conv.raw_to_scaled(raw, False)
+            out[name] = scaled(raw, kind, scale, offset, conv)
         return out
 
 

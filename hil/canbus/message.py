@@ -24,12 +24,21 @@ from cantools.database.conversion import IdentityConversion, LinearConversion
 from hil.canbus.e2e import crc8
 from hil.errors import DbcError
 
-__all__ = ["IDENTITY", "LINEAR", "GENERIC", "NUM_ERRORS", "SignalInfo", "MessageInfo"]
+__all__ = ["IDENTITY", "LINEAR", "GENERIC", "NUM_ERRORS", "SignalInfo", "MessageInfo", "scaled"]
 
 #: how a signal converts: raw = round(v) / round((v - offset) / scale) / through its cantools conversion
 IDENTITY, LINEAR, GENERIC = 0, 1, 2
 NUM_ERRORS = (ValueError, OverflowError, TypeError, KeyError)
 _NUMBER = (int, float)
+
+
+def scaled(raw: int, kind: int, scale: float, offset: float, conv: Any) -> Any:
+    """The physical value of a raw signal value (the DBC's linear scaling, or cantools' conversion)."""
+    if kind == LINEAR:
+        return raw * scale + offset
+    if kind == IDENTITY:
+        return raw
+    return conv.raw_to_scaled(raw, False)
 
 
 def _fmt(x: float) -> str:
@@ -180,12 +189,7 @@ class MessageInfo:
             raw = (x >> start) & mask
             if sign and raw & sign:
                 raw -= sign << 1
-            if kind == LINEAR:
-                out[name] = raw * scale + offset
-            elif kind == IDENTITY:
-                out[name] = raw
-            else:
-                out[name] = conv.raw_to_scaled(raw, False)
+            out[name] = scaled(raw, kind, scale, offset, conv)
         return out, (x >> self.counter_start) & 0xF
 
     def crc_of(self, data: bytes | bytearray) -> int:

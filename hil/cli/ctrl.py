@@ -8,20 +8,18 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from hil.canbus.codec import dbc_path
-from hil.cli.common import OneLineParser, add_controller_args, add_plant_args, check_outputs, daemon_main, number, run_daemon
-from hil.daemon.args import add_common_daemon_args, outputs_from_args, rt_from_args
+from hil.cli.common import add_controller_args, check_outputs, daemon_main, number, run_daemon
+from hil.daemon.args import daemon_parser, outputs_from_args, rt_from_args
 from hil.daemon.common import Say
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = OneLineParser(
-        prog="hil-ctrl",
-        description="The motor control unit's speed loop on a CAN bus: answers every INV_Feedback frame "
-                    "with an MCU_CurrentCmd, publishes its status and timing. Runs until SIGINT/SIGTERM "
-                    "(or --duration).")
-    add_common_daemon_args(p, fifo_priority=51)  # the device under test answers first, like its ISR
+    p = daemon_parser(
+        "hil-ctrl",
+        "The motor control unit's speed loop on a CAN bus: answers every INV_Feedback frame with an "
+        "MCU_CurrentCmd, publishes its status and timing. Runs until SIGINT/SIGTERM (or --duration).",
+        fifo_priority=51)  # the device under test answers first, like its ISR
     add_controller_args(p)
-    add_plant_args(p)
     p.add_argument("--fb-timeout-ms", type=number(gt=0, le=60_000), default=5.0, metavar="MS",
                    help="no valid feedback for this long -> FAULT, zero command (default: 5 ms)")
     p.add_argument("--duration", type=number(gt=0, le=86_400), default=None, metavar="S", help="exit after S seconds")

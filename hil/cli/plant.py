@@ -8,20 +8,17 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from hil.canbus.codec import dbc_path
-from hil.cli.common import (OneLineParser, add_plant_args, add_plugin_arg, check_outputs, daemon_main, number,
-                            run_daemon)
-from hil.daemon.args import add_common_daemon_args, outputs_from_args, rt_from_args
+from hil.cli.common import add_plugin_arg, check_outputs, daemon_main, number, run_daemon
+from hil.daemon.args import daemon_parser, outputs_from_args, rt_from_args
 from hil.daemon.common import Say
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = OneLineParser(
-        prog="hil-plant",
-        description="Emulate the power world of an EV traction drive on a CAN bus: the inverter with its "
-                    "10 kHz current loop, the PMSM, the shaft and the load (test bench or vehicle), plus the "
-                    "VCU's speed request. Runs one scenario, then exits. Waits for hil-ctrl on the bus first.")
-    add_common_daemon_args(p)
-    add_plant_args(p)
+    p = daemon_parser(
+        "hil-plant",
+        "Emulate the power world of an EV traction drive on a CAN bus: the inverter with its 10 kHz current "
+        "loop, the PMSM, the shaft and the load (test bench or vehicle), plus the VCU's speed request. Runs "
+        "one scenario, then exits. Waits for hil-ctrl on the bus first.")
     add_plugin_arg(p)
     p.add_argument("--scenario", default="paper-load-step", metavar="NAME",
                    help="scenario name or YAML path (default: paper-load-step)")

@@ -5,8 +5,16 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from hil.cli.common import add_dbc_args
+from hil.cli.common import OneLineParser, add_dbc_args, add_plant_args
 from hil.daemon.common import DaemonOutputs, RtChoice
+
+
+def daemon_parser(prog: str, description: str, *, fifo_priority: int = 50) -> OneLineParser:
+    """A daemon's parser with the options both daemons share (bus, outputs, RT set-up, plant config)."""
+    p = OneLineParser(prog=prog, description=description)
+    add_common_daemon_args(p, fifo_priority=fifo_priority)
+    add_plant_args(p)
+    return p
 
 
 def add_common_daemon_args(p: Any, *, fifo_priority: int = 50) -> None:

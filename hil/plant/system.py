@@ -14,6 +14,7 @@ typed wrapper.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -144,6 +145,17 @@ def drive_record(cfg: PlantConfig) -> np.ndarray:
                   fw=1.0 if inv.field_weakening else 0.0)
 
 
+class StateValue:
+    """A read-only float view of one entry of the plant's state vector ``x``."""
+
+    def __init__(self, index: int, doc: str) -> None:
+        self.index = index
+        self.__doc__ = doc
+
+    def __get__(self, obj: Any, owner: Any = None) -> Any:
+        return self if obj is None else float(obj.x[self.index])
+
+
 class Plant:
     """The emulated power world with a registered load model (:mod:`hil.plant.loads`: bench, vehicle, ...)."""
 
@@ -185,28 +197,12 @@ class Plant:
     def speed_rpm(self) -> float:
         return float(self.x[X_W]) * RPM_PER_RAD_S
 
-    @property
-    def i_d(self) -> float:
-        return float(self.x[X_ID])
-
-    @property
-    def i_q(self) -> float:
-        return float(self.x[X_IQ])
-
-    @property
-    def torque_nm(self) -> float:
-        """Mean electromagnetic torque over the last cycle."""
-        return float(self.x[X_TE])
-
-    @property
-    def load_nm(self) -> float:
-        """Mean load torque at the shaft over the last cycle."""
-        return float(self.x[X_TL])
-
-    @property
-    def voltage_limited(self) -> float:
-        """Share of the last cycle's current-loop steps that hit the voltage limit (0..1)."""
-        return float(self.x[X_VLIM])
+    i_d = StateValue(X_ID, "d-axis current (A).")
+    i_q = StateValue(X_IQ, "q-axis current (A).")
+    torque_nm = StateValue(X_TE, "Mean electromagnetic torque over the last cycle.")
+    load_nm = StateValue(X_TL, "Mean load torque at the shaft over the last cycle.")
+    voltage_limited = StateValue(X_VLIM, "Share of the last cycle's current-loop steps that hit the voltage "
+                                         "limit (0..1).")
 
     @property
     def vdc_v(self) -> float:

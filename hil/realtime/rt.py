@@ -32,6 +32,7 @@ undoes the gc change; scheduling, affinity and memory locks stay as they are.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import errno
 import functools
@@ -42,7 +43,6 @@ import struct
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from types import TracebackType
 from typing import Literal
 
 PR_SET_PDEATHSIG = 1
@@ -109,7 +109,7 @@ class RtItem:
 
 
 @dataclass
-class RtReport:
+class RtReport(contextlib.AbstractContextManager):
     """What :func:`apply_rt` got, step by step, plus what it holds until :meth:`release`.
 
     ``spinner_pid``: the keep-awake child; ``dma_fd``: the open ``/dev/cpu_dma_latency``; ``gc_applied``: the gc
@@ -156,12 +156,7 @@ class RtReport:
         elif self.gc_applied == "disable":
             gc.enable()
 
-    def __enter__(self) -> RtReport:
-        return self
-
-    def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
+    def __exit__(self, *exc_info: object) -> None:  # __enter__ (returns self): AbstractContextManager
         self.release()
 
 

@@ -1,6 +1,7 @@
 """A capture taken by can-utils' ``candump -L vcan0`` (the kernel's view, not hil's) during the lock-step run
 on vcan0 (``lockstep_run``, captured by conftest's ``candump_capture``) decodes with ``cantools decode
-dbc/hil_ev.dbc`` without error, and holds the frames the plant logged, none lost or changed."""
+dbc/hil_ev.dbc`` without error, and holds the frames the plant logged, none lost or changed. Lock-step adds
+its transport handshake (two IDs outside the DBC, hil/daemon/lockstep.py): set aside by ID, nothing else."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+from hil.daemon.lockstep import DONE_ID, STEP_ID
 from tests.conftest import time_scale
 from tests.integration.test_bus_frames import _counter_steps, check_frames
 from tests.vcan.conftest import needs_socketcan
@@ -35,7 +37,13 @@ def test_candump_capture_of_a_lockstep_run_decodes_with_cantools(lockstep_run, d
     # the kernel's capture holds, message by message, the frames the plant logged, none lost, none changed
     # (candump also heard the controller before the plant opened its socket and after it closed it)
     captured, logged = _by_id(read_log(capture)), _by_id(read_log(run.can_log))
-    assert set(captured) == set(logged)
+    # lock-step's own transport handshake (hil/daemon/lockstep.py: "cycle k out" / "cycle k done") is on the
+    # bus but outside the DBC and never in a node's log: the only IDs of the capture that the DBC lacks
+    handshake = {STEP_ID, DONE_ID}
+    assert set(captured) - set(logged) <= handshake
+    assert set(logged) <= set(captured)
+    for fid in handshake:
+        captured.pop(fid, None)
     for fid, frames_logged in logged.items():
         assert _contiguous_in(frames_logged, captured[fid]), f"{fid:#05x}: the plant's log is not in the capture"
     assert captured[0x060] == logged[0x060]  # INV_Feedback: the plant's own, all of them
@@ -46,10 +54,10 @@ def test_candump_capture_of_a_lockstep_run_decodes_with_cantools(lockstep_run, d
         assert set(_counter_steps(frames, dbc, name)) <= {1}, f"{name}: alive counter not +1 mod 16"
 
     # and the foreign tool itself: `cantools decode` names a DBC message on every line, no error
-    lines = capture.read_text().splitlines()
-    with capture.open() as f:
-        r = subprocess.run([_cantools(), "decode", "--single-line", str(DBC)], stdin=f, capture_output=True,
-                           text=True, timeout=120 * time_scale())
+    hs = {f"{fid:03X}#" for fid in handshake}
+    lines = [ln for ln in capture.read_text().splitlines() if not any(f" {h}" in ln for h in hs)]
+    r = subprocess.run([_cantools(), "decode", "--single-line", str(DBC)], input="\n".join(lines) + "\n",
+                       capture_output=True, text=True, timeout=120 * time_scale())
     assert r.returncode == 0, r.stderr
     out = r.stdout.splitlines()
     assert len(out) == len(lines) > 2 * 2000

@@ -37,10 +37,12 @@ def test_fuzzed_frames_are_counted_and_ignored_and_both_daemons_finish(daemons, 
     assert ctrl["result"].startswith("stopped by SIGTERM")
     assert plant["unknown_frames"] > 0 and ctrl["unknown_frames"] > 0
     assert plant["e2e"]["error"] > 0 and ctrl["e2e"]["error"] > 0  # garbage on our own IDs: rejected
-    # the loop kept running: every cycle simulated, and the controller is in control at the end
-    with np.load(tmp_path / "plant.npz") as rec:
-        speed = rec["speed"]
-    assert np.all(np.abs(speed[-100:] - 3000.0) < 20.0)
+    # fuzz on the plant's own IDs is a second transmitter (issue 11): counted, an intrusion event, and the
+    # inverter's safe reaction, not acted on; the loop kept running (every cycle simulated, see above)
+    if plant["own_id_frames_from_bus"]:
+        assert plant["intrusions"] and "own ID" in plant["intrusions"][0]["text"], plant["events"]
+        assert sum(plant["intrusion_frames"].values()) == plant["own_id_frames_from_bus"]
+        assert plant["safe_state_entries_s"], "an intrusion without the safe reaction"
 
 
 @pytest.mark.timeout(120)

@@ -80,7 +80,8 @@ def test_a_valid_crc_spoofer_of_the_command_is_detected_refused_and_the_plant_go
         iq_ref, state = rec["iq_ref"], rec["inv_state"]
     assert int(np.sum(np.isclose(iq_ref, -40.0))) <= 3
     k_safe = int(round(t_safe[0] / CYCLE_S))
-    assert np.all(state[k_safe:k_safe + 200] == SAFE), "the plant left SAFE while the rogue was sending"
+    # (row k_safe is recorded with the state the cycle started in; SAFE from the next row on)
+    assert np.all(state[k_safe + 1:k_safe + 200] == SAFE), "the plant left SAFE while the rogue was sending"
 
 
 @pytest.mark.timeout(150)

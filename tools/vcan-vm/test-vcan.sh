@@ -13,12 +13,13 @@ PY=$REPO/.venv/bin/python
 [ -x "$PY" ] || { echo "error: no .venv here: run 'make setup' first" >&2; exit 2; }
 # What runs in the guest: the SocketCAN tests, then the lock-step and functional bus tests (real-time timing
 # means nothing under emulated timers; see README "Real SocketCAN in a guest"). Order: tests/vcan first.
+# Not here: test_replay_bus.py (hil replay paces frames on the wall clock, which emulated timers cannot keep:
+# 150 of 500 commands arrived in the guest); it runs on the host's bus.
 TESTS=${TESTS:-tests/vcan
 tests/integration/test_bus_lockstep.py
 tests/integration/test_bus_candump.py
 tests/integration/test_bus_frames.py::test_own_crc_matches_the_standard_check_values
-tests/integration/test_bus_frames.py::test_lockstep_frames_decode_with_valid_counters_and_crcs
-tests/integration/test_replay_bus.py}
+tests/integration/test_bus_frames.py::test_lockstep_frames_decode_with_valid_counters_and_crcs}
 "$HERE/setup.sh" || exit 2
 mkdir -p "$LAB"
 rm -rf "$LAB/junit.xml" "$LAB/pytest.log" "$LAB/pytest-tmp"

@@ -3,6 +3,7 @@ docstring, "Hot path" and "Files")."""
 
 from __future__ import annotations
 
+import contextlib
 import atexit
 import logging
 import threading
@@ -11,7 +12,6 @@ import weakref
 from collections import deque
 from collections.abc import Sequence
 from pathlib import Path
-from types import TracebackType
 
 import numpy as np
 import rerun as rr
@@ -58,7 +58,7 @@ def _close_all_at_exit() -> None:
             pass
 
 
-class Recorder:
+class Recorder(contextlib.AbstractContextManager):
     """Record one process's signals of a run to a ``.rrd`` file (and optionally a live viewer).
 
     ``signals`` fixes the columns of :meth:`log`; unknown names raise ValueError here, not in the loop.
@@ -344,12 +344,7 @@ class Recorder:
             if self._viewer is not None:
                 self._viewer.stop(timeout=3.0)
 
-    def __enter__(self) -> Recorder:
-        return self
-
-    def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
+    def __exit__(self, *exc_info: object) -> None:  # __enter__ (returns self): AbstractContextManager
         self.close()
 
     def __repr__(self) -> str:
