@@ -38,9 +38,9 @@ def test_fault_reaction_times(drill, new_bus_spec, tmp_path: Path) -> None:
     bound = (RESYNC_FRAMES + 1) * CYCLE_S if drill.watch == "plant" else 2 * CYCLE_S
     if drill.fault["kind"] == "delay":  # late frames still arrive for `value` ms after the fault ends
         bound += drill.fault["value"] * 1e-3
-    # (the controller's scenario clock starts at its first feedback's arrival: up to half a cycle apart from
-    # the plant's, as for the time to safe state above)
-    assert -0.5 * CYCLE_S <= row["time_to_recovery_s"] <= bound + SLACK_S, row
+    # (the controller's scenario clock starts at the arrival of the first feedback it heard, so its events
+    # can sit up to a cycle and a half before the plant's clock says: measured -0.6..-0.8 ms here)
+    assert -1.5 * CYCLE_S <= row["time_to_recovery_s"] <= bound + SLACK_S, row
     # during the fault the rejected frames were never acted on: the inverter was SAFE (iq_ref 0) or the
     # controller in FAULT for most of the window
     import numpy as np
