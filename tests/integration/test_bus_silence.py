@@ -139,7 +139,9 @@ def test_plant_enters_safe_state_when_the_controller_is_killed(bus_spec, daemons
     after = [(t, v) for t, v in status if t > t_cmd]
     running = [v["InvSt_State"] for t, v in after if t < t_safe_wall - MARGIN_S]
     assert all(s != INV_SAFE for s in running), "INV_Status said SAFE before the plant entered SAFE"
-    flagged = [(i, t) for i, (t, v) in enumerate(after) if t >= t_safe_wall - MARGIN_S]
+    # frames within ±MARGIN_S of the SAFE entry may belong to the cycle before it (a status tick one cycle
+    # earlier, seen through the wall-clock estimate of the plant's t0): judge the first one clearly after
+    flagged = [(i, t) for i, (t, v) in enumerate(after) if t >= t_safe_wall + MARGIN_S]
     assert flagged, "no INV_Status frame after the SAFE entry"
     i_first, t_first = flagged[0]
     assert after[i_first][1]["InvSt_State"] == INV_SAFE, \
