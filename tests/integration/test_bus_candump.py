@@ -48,14 +48,16 @@ def test_candump_capture_of_a_lockstep_run_decodes_with_cantools(lockstep_run, d
         assert _contiguous_in(frames_logged, captured[fid]), f"{fid:#05x}: the plant's log is not in the capture"
     assert captured[0x060] == logged[0x060]  # INV_Feedback: the plant's own, all of them
     # every frame valid against the DBC (cantools, independent CRC), alive counters +1 mod 16 throughout
-    frames = check_frames(capture, dbc)
+    hs = {f"{fid:03X}#" for fid in handshake}
+    lines = [ln for ln in capture.read_text().splitlines() if not any(f" {h}" in ln for h in hs)]
+    dbc_only = capture.with_name("candump-dbc-only.log")
+    dbc_only.write_text("\n".join(lines) + "\n")
+    frames = check_frames(dbc_only, dbc)
     assert len(frames["INV_Feedback"]) == 2000 and len(frames["MCU_CurrentCmd"]) >= 2000
     for name in frames:
         assert set(_counter_steps(frames, dbc, name)) <= {1}, f"{name}: alive counter not +1 mod 16"
 
     # and the foreign tool itself: `cantools decode` names a DBC message on every line, no error
-    hs = {f"{fid:03X}#" for fid in handshake}
-    lines = [ln for ln in capture.read_text().splitlines() if not any(f" {h}" in ln for h in hs)]
     r = subprocess.run([_cantools(), "decode", "--single-line", str(DBC)], input="\n".join(lines) + "\n",
                        capture_output=True, text=True, timeout=120 * time_scale())
     assert r.returncode == 0, r.stderr
