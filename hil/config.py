@@ -119,6 +119,54 @@ class VehicleParams(_Frozen):
         return self.mass_kg * self.wheel_radius_m**2 / (self.gear_ratio**2 * self.gear_efficiency)
 
 
+class BatteryParams(_Frozen):
+    """The traction pack (hil.plant.battery): cells in series x parallel, the cell's OCV curve and resistance,
+    the BMS's pack current limits. Sources in config/plant.yaml."""
+
+    cells_series: int = Field(192, ge=1)
+    cells_parallel: int = Field(12, ge=1)
+    cell_capacity_ah: float = Field(4.2, gt=0)
+    cell_resistance_ohm: float = Field(0.020, ge=0)
+    ocv_soc: tuple[float, ...] = (0.0, 0.0151, 0.0452, 0.0955, 0.1508, 0.2915, 0.4573, 0.8342, 0.9497, 1.0)
+    ocv_cell_v: tuple[float, ...] = (2.5061, 2.8981, 3.1461, 3.3231, 3.4218, 3.5737, 3.7017, 4.0637, 4.1009,
+                                     4.1932)
+    soc_start: float = Field(0.9, ge=0, le=1)
+    max_discharge_a: float = Field(150.0, gt=0)
+    max_charge_a: float = Field(50.0, gt=0)
+
+    @model_validator(mode="after")
+    def _curve(self) -> BatteryParams:
+        soc, v = self.ocv_soc, self.ocv_cell_v
+        if len(soc) != len(v) or len(soc) < 2:
+            raise ValueError("ocv_soc and ocv_cell_v need the same number of points (at least 2)")
+        if list(soc) != sorted(set(soc)) or soc[0] != 0.0 or soc[-1] != 1.0:
+            raise ValueError("ocv_soc must rise strictly from 0 to 1")
+        if any(x <= 0 for x in v):
+            raise ValueError("ocv_cell_v must be positive")
+        return self
+
+    @property
+    def resistance_ohm(self) -> float:
+        return self.cell_resistance_ohm * self.cells_series / self.cells_parallel
+
+    @property
+    def capacity_ah(self) -> float:
+        return self.cell_capacity_ah * self.cells_parallel
+
+
+class LossParams(_Frozen):
+    """Inverter conduction/switching and machine iron-loss parameters (hil.plant.losses; sources in
+    config/plant.yaml)."""
+
+    inverter_v0_v: float = Field(0.9, ge=0)
+    inverter_r_ohm: float = Field(2.5e-3, ge=0)
+    inverter_esw_j: float = Field(0.040, ge=0)
+    inverter_esw_ref_a: float = Field(400.0, gt=0)
+    inverter_esw_ref_v: float = Field(600.0, gt=0)
+    iron_kh_w_per_hz: float = Field(0.5, ge=0)
+    iron_ke_w_per_hz2: float = Field(1.0e-3, ge=0)
+
+
 class PlantConfig(_Frozen):
     motor: MotorParams = MotorParams()
     mechanics: MechanicsParams = MechanicsParams()
@@ -126,6 +174,8 @@ class PlantConfig(_Frozen):
     current_loop: CurrentLoopParams = CurrentLoopParams()
     simulation: SimulationParams = SimulationParams()
     vehicle: VehicleParams = VehicleParams()
+    battery: BatteryParams = BatteryParams()
+    losses: LossParams = LossParams()
 
     @model_validator(mode="after")
     def _rates(self) -> PlantConfig:
@@ -284,6 +334,8 @@ class Scenario(_Frozen):
     speed_ref: tuple[SpeedPoint, ...] = ()
     cycle: str | None = None  # a drive cycle (config/cycles/NAME.csv, or wltc): the VCU requests its speed
     cycle_preview_s: float = Field(0.0, ge=0, le=2)  # the driver robot looks this far ahead
+    # the DC link: the traction battery (plant.yaml battery) or a stiff laboratory supply at inverter.vdc_v
+    dc_source: Literal["battery", "supply"] = "supply"
     load_torque: tuple[LoadPoint, ...] = ()
     grade: tuple[GradePoint, ...] = ()
     params: tuple[ParamEvent, ...] = ()
@@ -312,6 +364,9 @@ class Scenario(_Frozen):
             raise ValueError("load_torque is for load: bench; a vehicle load comes from the road (grade)")
         if self.load == "bench" and self.grade:
             raise ValueError("grade needs load: vehicle")
+        if self.dc_source == "battery" and any(e.vdc_v is not None for e in self.params):
+            raise ValueError("params: a vdc_v event sets the laboratory supply; with dc_source: battery the "
+                             "DC link is the battery's terminal voltage")
         return self
 
 

@@ -2,6 +2,7 @@ description: >-
   The UDDS drive cycle (config/cycles/, source in the CSV), driven by the VCU robot with the car attached.
 duration_s: 1369.0
 load: vehicle
+dc_source: battery  # the traction pack (plant.yaml battery): Vdc sags under load, braking charges it
 cycle: udds
 cycle_preview_s: 0.2
 metrics: {steady_window_s: 1.0}

@@ -41,6 +41,14 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         from hil.cycles import scenario_cycle_metrics
 
         result["cycle"] = scenario_cycle_metrics(scenario, plant_cfg, signals)
+        from hil.app.energy import cycle_energy
+
+        energy = cycle_energy(plant.model, result["cycle"]["distance_km"])
+        result["energy"] = energy["energy"]
+        if args.out:
+            from hil.app.energy import write_energy_outputs
+
+            write_energy_outputs(Path(args.out), scenario, plant_cfg, signals, plant.model, energy)
     if args.json:
         print_json({**result, **({"reactions": react} if react else {})})
     else:
@@ -50,6 +58,9 @@ def _cmd_sim(args: argparse.Namespace) -> int:
             print(f"  {key.replace('_', ' '):24} {', '.join(map(str, cycles)) or '-'}")
         if "cycle" in result:
             print("  cycle: " + ", ".join(f"{k} {v}" for k, v in result["cycle"].items()))
+            from hil.app.energy import format_energy
+
+            print(format_energy(energy))
         if args.out:
             print(f"signals: {Path(args.out) / 'signals.npz'}")
     return EXIT_OK

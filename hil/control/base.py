@@ -7,7 +7,7 @@ time, no I/O, no clock. Nominal model (paper sign convention): dw/dt = a0*iq - d
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import NamedTuple, Protocol
 
 RAD_S_PER_RPM = 2.0 * math.pi / 60.0
@@ -62,6 +62,26 @@ class NominalModel:
         v = m.vdc_v / math.sqrt(3.0) * (1.0 - m.voltage_margin)
         return iq_limits(speed_rpm * RAD_S_PER_RPM, v, self.i_max_a, m.rs_ohm, m.ld_h, m.lq_h, m.flux_wb,
                          float(m.pole_pairs))
+
+    def at_vdc(self, vdc_v: float) -> NominalModel:
+        """This model with the envelope at the DC-link voltage ``vdc_v`` (the measured one, INV_Status);
+        itself when that is within half the DBC's 0.1 V step of the voltage it has."""
+        m = self.machine
+        if m is None or abs(vdc_v - m.vdc_v) < VDC_DEADBAND_V:
+            return self
+        return replace(self, machine=replace(m, vdc_v=vdc_v))
+
+
+#: a measured DC voltage this close to the model's changes nothing (half the DBC's InvSt_Vdc resolution)
+VDC_DEADBAND_V = 0.05
+
+
+def follow_vdc(controller: SpeedController, vdc_v: float) -> None:
+    """Re-target a controller's envelope to the measured DC-link voltage (every controller keeps its nominal
+    model in ``model``; one without a nominal model is left as it is)."""
+    model = getattr(controller, "model", None)
+    if isinstance(model, NominalModel):
+        controller.model = model.at_vdc(vdc_v)  # type: ignore[attr-defined]
 
 
 class SpeedController(Protocol):

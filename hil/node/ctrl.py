@@ -153,6 +153,10 @@ class CtrlNode:
                 self.loop.on_speed_request(decoded.values)
                 self.request_doubtful = False
             return []
+        if decoded.name == "INV_Status":
+            if state is E2EState.OK:
+                self.loop.on_status(decoded.values)  # the envelope at the measured DC voltage
+            return []
         if self.request_doubtful:  # no answer (FAULT holds) until a speed request after the intrusion
             return []
         if decoded.name != "INV_Feedback":

@@ -15,9 +15,11 @@ from enum import IntEnum
 import numpy as np
 
 from hil.config import SENSOR_FAULTS, PlantConfig, Scenario
+from hil.plant.state import ENERGY_SERIES
 from hil.plant.system import RPM_PER_RAD_S, X_ID, X_IQ, X_TE, X_TL, X_VLIM, X_W, Plant
 from hil.scenario import Schedule
 
+ENERGY_EVERY = 100  # cycles between two samples of the energy series (100 ms: an 1800 s cycle is 18 001 rows)
 RECORD_FIELDS = ("t", "speed", "speed_ref", "iq", "id", "iq_ref", "id_ref", "torque", "load_torque",
                  "d_true", "vehicle_speed", "grade", "inv_state", "voltage_limited")
 
@@ -44,7 +46,7 @@ class PlantModel:
     def __init__(self, cfg: PlantConfig, scenario: Scenario) -> None:
         self.cfg = cfg
         self.scenario = scenario
-        self.plant = Plant(cfg, scenario.load, scenario.load_params)
+        self.plant = Plant(cfg, scenario.load, scenario.load_params, scenario.dc_source)
         self.schedule = Schedule.build(scenario, 1.0 / cfg.simulation.cycle_hz, cfg)
         self.iq_cmd = 0.0
         self.id_cmd = 0.0
@@ -57,6 +59,13 @@ class PlantModel:
         self._rows = np.zeros((n, len(RECORD_FIELDS)))
         self.record = {name: self._rows[:, i] for i, name in enumerate(RECORD_FIELDS)}
         self.k = 0
+        # the energy ledger's start (hil.analysis.energy) and its series: the kernel's integrals every
+        # ENERGY_EVERY cycles and at the end
+        self.x0 = self.plant.x.copy()
+        self.soc_start = self.plant.soc
+        self._energy_slots = np.array(list(ENERGY_SERIES.values()))
+        self._energy_rows = np.zeros((n // ENERGY_EVERY + 2, len(ENERGY_SERIES) + 1))
+        self._n_energy = 0
 
     @property
     def n_cycles(self) -> int:
@@ -127,6 +136,21 @@ class PlantModel:
                          x[X_TE], load, load + p.friction * x[X_W], p.vehicle_speed_kmh, sched.grade_pct[k],
                          float(self.state), x[X_VLIM])
         self.k = k + 1
+        if self.k % ENERGY_EVERY == 0 or self.k == self.n_cycles:
+            self._sample_energy()
+
+    def _sample_energy(self) -> None:
+        row = self._energy_rows[self._n_energy]
+        row[0] = self.k * self.schedule.cycle_s
+        row[1:] = self.plant.x[self._energy_slots]
+        self._n_energy += 1
+
+    def energy_series(self) -> dict[str, np.ndarray]:
+        """The kernel's energy integrals [J] (and vdc, i_bat, q_bat) at the end of every ENERGY_EVERY-th
+        cycle and of the last one, with their time ``t`` [s] (a row at t = 0 holds the start)."""
+        rows = np.vstack([np.concatenate(([0.0], self.x0[self._energy_slots])),
+                          self._energy_rows[: self._n_energy]])
+        return {"t": rows[:, 0].copy(), **{name: rows[:, i + 1].copy() for i, name in enumerate(ENERGY_SERIES)}}
 
     def trimmed_record(self) -> dict[str, np.ndarray]:
         """The record up to the last advanced cycle (a run can stop early)."""

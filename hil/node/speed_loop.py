@@ -14,7 +14,7 @@ from enum import IntEnum
 
 import numpy as np
 
-from hil.control.base import SpeedController
+from hil.control.base import SpeedController, follow_vdc
 
 CTRL_RECORD_FIELDS = ("k", "speed_ref", "speed_meas", "iq_ref", "d_hat", "sliding", "ctrl_state")
 
@@ -40,6 +40,11 @@ class SpeedLoop:
     def on_speed_request(self, values: dict[str, float]) -> None:
         self.speed_ref_rpm = values["SpeedReq_Speed"]
         self.enabled = bool(values.get("SpeedReq_Enable", 1))
+
+    def on_status(self, values: dict[str, float]) -> None:
+        """INV_Status: the measured DC-link voltage; the controller's envelope follows it (it sags under load
+        on a battery)."""
+        follow_vdc(self.controller, values["InvSt_Vdc"])
 
     def on_feedback(self, values: dict[str, float], k: int) -> dict[str, float]:
         """One speed-loop step on feedback cycle k; returns the current command payload."""

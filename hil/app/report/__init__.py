@@ -18,6 +18,7 @@ from hil.analysis.envelope import (RAD_S_PER_RPM, corner_speed_rpm, envelope_ris
                                    max_iq_a, max_torque_nm, physics_facts, vdc_needed_v)
 from hil.app.report import figures, narrative, tables
 from hil.app.report.common import SETS, ReportData
+from hil.app.report.energy import append_energy_section
 from hil.app.report.paper import PAPER_TABLE2_FILE, load_paper_table2
 from hil.app.report.runs import context, default_quantisers, loop_margins, run_jobs
 
@@ -69,6 +70,8 @@ def write_report(out_dir: Path, progress: bool = True, *, scenarios: list[str] |
     path = out_dir / "report.md"
     path.write_text(markdown(d), encoding="utf-8")
     (out_dir / "report.json").write_text(json.dumps(_json(d), indent=1, allow_nan=False), encoding="utf-8")
+    if scenarios is None and controllers is None:  # the full report: our battery energy against FASTSim
+        append_energy_section(out_dir, cfg, progress)
     if progress:
         print(f"[{time.perf_counter() - t_start:6.1f} s] wrote {path}", flush=True)
     return path

@@ -6,7 +6,10 @@ speed and the load torque it applied at the motor shaft. Each model declares
 - ``name`` (the scenario's ``load:``), a parameter group (a numpy structured dtype, fields by name) and how
   to fill it from the plant configuration (``params(cfg)``), which a scenario's ``load_params`` may override
   field by field;
-- its numba step ``step(lp, w, te, u, j, b, h) -> (w_next, t_load)``, registered for its dtype. The kernel
+- its numba step ``step(lp, w, te, u, j, b, h, x) -> (w_next, t_load)``, registered for its dtype, which also
+  adds the substep's energy into the load to ``x[X_E_LOAD]`` (and its own breakdown to its slots of the
+  state, :mod:`hil.plant.state`), so the energy ledger closes per substep; a step without ``x``
+  (``step(lp, w, te, u, j, b, h)``) gets ``t_load`` times the substep's mean speed booked for it. The kernel
   calls :func:`load_step`, which numba resolves at compile time from the record's type, so the kernel does
   not know the loads and stays cacheable;
 - the inertia it adds at the motor shaft (``reflected_inertia``), what the controllers' nominal model faces,
@@ -17,6 +20,7 @@ speed and the load torque it applied at the motor shaft. Each model declares
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -28,11 +32,12 @@ from numba.np.numpy_support import from_dtype
 from hil.config import PlantConfig
 from hil.errors import ConfigError
 from hil.plant.params import record
+from hil.plant.state import X_E_LOAD
 
 U_TORQUE, U_GRADE, NU = range(3)
 
 
-def load_step(lp, w, te, u, j, b, h):  # noqa: ANN001, ANN201 - a numba stub, typed by the overloads
+def load_step(lp, w, te, u, j, b, h, x):  # noqa: ANN001, ANN201 - a numba stub, typed by the overloads
     """Advance the shaft over one substep under the load ``lp`` (resolved by numba from lp's record type)."""
     raise NotImplementedError("load_step is only callable from numba code")
 
@@ -67,10 +72,19 @@ def register(model: LoadModel, step: Callable) -> LoadModel:
     if any(from_dtype(m.dtype) == rec_type for m in LOADS.values()):
         raise ValueError(f"load model {model.name!r}: its parameter group has the same fields as another's")
 
+    books_energy = len(inspect.signature(getattr(step, "py_func", step)).parameters) == 8
+
+    def booked(lp, w, te, u, j, b, h, x):  # noqa: ANN001, ANN202 - a step that books no energy itself
+        w1, tl = step(lp, w, te, u, j, b, h)
+        x[X_E_LOAD] += tl * 0.5 * (w + w1) * h
+        return w1, tl
+
     @overload(load_step)
-    def _load_step(lp, w, te, u, j, b, h):  # noqa: ANN001, ANN202
+    def _load_step(lp, w, te, u, j, b, h, x):  # noqa: ANN001, ANN202
         if isinstance(lp, types.Record) and lp == rec_type:
-            return lambda lp, w, te, u, j, b, h: step(lp, w, te, u, j, b, h)
+            if books_energy:
+                return lambda lp, w, te, u, j, b, h, x: step(lp, w, te, u, j, b, h, x)
+            return booked
         return None
 
     LOADS[model.name] = model

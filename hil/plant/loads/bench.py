@@ -15,12 +15,13 @@ from numba import njit
 from hil.config import PlantConfig
 from hil.plant.loads import U_TORQUE, LoadModel, register
 from hil.plant.mechanics import shaft_step
+from hil.plant.state import X_E_LOAD
 
 BENCH = np.dtype([("drive_reverse", "f8")])
 
 
 @njit(cache=True)
-def bench_step(lp, w, te, u, j, b, h):  # noqa: ANN001, ANN201
+def bench_step(lp, w, te, u, j, b, h, x):  # noqa: ANN001, ANN201
     tl = u[U_TORQUE]
     w1 = shaft_step(w, te - tl, j, b, h)
     if w1 < 0.0 and w >= 0.0 and tl > 0.0 and lp.drive_reverse < 0.5:
@@ -34,6 +35,7 @@ def bench_step(lp, w, te, u, j, b, h):  # noqa: ANN001, ANN201
         w1 = shaft_step(w, te - tl, j, b, h)
         if tl > 0.0:
             w1 = max(w1, 0.0)
+    x[X_E_LOAD] += tl * 0.5 * (w + w1) * h  # what the dyno absorbs
     return w1, tl
 
 

@@ -22,6 +22,7 @@ from numba import njit
 from hil.config import PlantConfig
 from hil.plant.loads import U_GRADE, LoadModel, register
 from hil.plant.mechanics import shaft_step
+from hil.plant.state import X_E_AERO, X_E_GEAR, X_E_GRADE, X_E_LOAD, X_E_ROLL, X_E_WHEEL
 
 ROLL_SMOOTH_MS = 0.05
 
@@ -30,31 +31,56 @@ VEHICLE = np.dtype([("mass", "f8"), ("cr", "f8"), ("cd", "f8"), ("area", "f8"), 
 
 
 @njit(cache=True)
-def road_force(v: float, grade_pct: float, mass: float, cr: float, cd: float, area: float,
-               rho: float, g: float) -> float:
-    """Tractive force the road asks for at speed v [m/s] on a grade [%]  [N]."""
+def road_forces(v: float, grade_pct: float, mass: float, cr: float, cd: float, area: float,
+                rho: float, g: float) -> tuple[float, float, float]:
+    """(rolling, aero, grade) shares of the tractive force the road asks for at v [m/s] on a grade [%]  [N]."""
     alpha = math.atan(grade_pct / 100.0)
     sgn = max(-1.0, min(1.0, v / ROLL_SMOOTH_MS))
     roll = cr * mass * g * math.cos(alpha) * sgn
     aero = 0.5 * rho * cd * area * v * abs(v)
     climb = mass * g * math.sin(alpha)
+    return roll, aero, climb
+
+
+@njit(cache=True)
+def road_force(v: float, grade_pct: float, mass: float, cr: float, cd: float, area: float,
+               rho: float, g: float) -> float:
+    """Tractive force the road asks for at speed v [m/s] on a grade [%]  [N]."""
+    roll, aero, climb = road_forces(v, grade_pct, mass, cr, cd, area, rho, g)
     return roll + aero + climb
 
 
 @njit(cache=True)
-def gear_load(lp, w, te, grade_pct, j, b):  # noqa: ANN001, ANN201
-    """(static load torque at the motor [N*m], inertia at the motor shaft [kg*m^2]) for this power flow."""
-    ft = road_force(w * lp.rw / lp.gear, grade_pct, lp.mass, lp.cr, lp.cd, lp.area, lp.rho, lp.g)
+def gear_torque(lp, w, te, ft, j, b):  # noqa: ANN001, ANN201
+    """(static load torque at the motor [N*m], inertia at the motor shaft [kg*m^2], the motor drives the
+    wheels) for the road force ``ft`` and this power flow."""
     k = lp.mass * lp.rw * lp.rw / lp.gear
     if j * lp.rw * ft + k * (te - b * w) >= 0.0:  # the motor drives the wheels
-        return lp.rw * ft / (lp.gear * lp.eta), j + k / (lp.gear * lp.eta)
-    return lp.rw * ft * lp.eta / lp.gear, j + k * lp.eta / lp.gear
+        return lp.rw * ft / (lp.gear * lp.eta), j + k / (lp.gear * lp.eta), True
+    return lp.rw * ft * lp.eta / lp.gear, j + k * lp.eta / lp.gear, False
 
 
 @njit(cache=True)
-def vehicle_step(lp, w, te, u, j, b, h):  # noqa: ANN001, ANN201
-    tl, j_eq = gear_load(lp, w, te, u[U_GRADE], j, b)
-    return shaft_step(w, te - tl, j_eq, b, h), tl
+def vehicle_step(lp, w, te, u, j, b, h, x):  # noqa: ANN001, ANN201
+    """The shaft over one substep with the car attached, and the substep's energies: into the gear at the
+    motor shaft (its static torque and the car's reflected inertia), the gear's loss, the wheels' share,
+    and the road's aero, rolling and grade work (forces at the substep's start, as the step used them, times
+    its mean speed; so wheel = road + the car's kinetic energy, exactly, substep by substep)."""
+    roll, aero, climb = road_forces(w * lp.rw / lp.gear, u[U_GRADE], lp.mass, lp.cr, lp.cd, lp.area, lp.rho,
+                                    lp.g)
+    tl, j_eq, driving = gear_torque(lp, w, te, roll + aero + climb, j, b)
+    w1 = shaft_step(w, te - tl, j_eq, b, h)
+    w_avg = 0.5 * (w + w1)
+    e_in = tl * w_avg * h + (j_eq - j) * 0.5 * (w1 * w1 - w * w)
+    e_wheel = e_in * lp.eta if driving else e_in / lp.eta
+    x[X_E_LOAD] += e_in
+    x[X_E_GEAR] += e_in - e_wheel
+    x[X_E_WHEEL] += e_wheel
+    dist = w_avg * lp.rw / lp.gear * h
+    x[X_E_ROLL] += roll * dist
+    x[X_E_AERO] += aero * dist
+    x[X_E_GRADE] += climb * dist
+    return w1, tl
 
 
 def _params(cfg: PlantConfig) -> dict[str, float]:
