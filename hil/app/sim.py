@@ -100,11 +100,21 @@ def reactions(plant: PlantNode, ctrl: CtrlNode) -> dict[str, list[int]]:
 
 
 def simulate(scenario: Scenario, controller: str, gains: GainSet, plant_cfg: PlantConfig,
-             quantisers: Quantisers | None = None, *, codec: Codec | None = None) -> dict[str, np.ndarray]:
+             quantisers: Quantisers | None = None, *, codec: Codec | None = None,
+             nodes: bool = False) -> dict[str, np.ndarray]:
     """Run ``scenario`` with the named controller in lock-step in-process; return the merged signals.
 
     The nodes exchange real frames of ``codec``'s DBC (default: ``quantisers``' DBC, else the run's), which
-    quantise exactly as the :class:`Quantisers` do (tested in tests/unit/test_codec.py)."""
+    quantise exactly as the :class:`Quantisers` do (tested in tests/unit/test_codec.py). Without bus faults
+    the compiled lock-step path (:mod:`hil.compiled`) gives the same signals bit for bit, without Python in
+    the cycle, and runs instead (``nodes=True``: the nodes regardless)."""
     if codec is None and quantisers is not None:
         codec = quantisers.codec
+    if not nodes:
+        from hil.compiled import simulate_compiled
+
+        signals = simulate_compiled(scenario, controller, gains, plant_cfg,
+                                    dbc=codec.path if codec is not None else None)
+        if signals is not None:
+            return signals
     return simulate_nodes(scenario, controller, gains, plant_cfg, codec=codec)[0]

@@ -185,6 +185,17 @@ class Quantiser:
     def name(self) -> str:
         return self.info.name
 
+    def linear_terms(self, signal: str) -> tuple[float, float, float, float] | None:
+        """(scale, offset, lo, hi) of a linear or identity payload signal, for a compiled :meth:`q`:
+        ``raw = round-half-even((v - offset) / scale)``, decoded ``raw * scale + offset``, DbcError unless
+        ``lo <= v <= hi``. None for a signal with any other conversion (choices, float signals)."""
+        for name, kind, scale, offset, lo, hi, _sig in self._sigs:
+            if name == signal:
+                if kind == _GENERIC:
+                    return None
+                return float(scale), float(offset), float(lo), float(hi)
+        raise DbcError(f"{self.info.name}: no payload signal {signal!r}")
+
     def q(self, values: Mapping[str, Any]) -> dict[str, Any]:
         """Quantise ``values`` exactly as the bus would (see the class docstring)."""
         out: dict[str, Any] = {}

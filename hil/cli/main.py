@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -191,6 +192,13 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+@functools.lru_cache(maxsize=1)
+def _parser() -> argparse.ArgumentParser:
+    """One parser per process (building it costs ~1 ms, a third of a compiled `hil sim` run); parsing does
+    not change it."""
+    return build_parser()
+
+
 def _fault_main(rest: list[str]) -> int:
     from hil.cli.fault import main as fault_main
 
@@ -201,8 +209,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     if args[:1] == ["fault"]:  # its own parser, options and all
         return _fault_main(args[1:])
-    parser = build_parser()
-    return run_main(lambda a: a.func(a), parser, argv)
+    return run_main(lambda a: a.func(a), _parser(), argv)
 
 
 if __name__ == "__main__":

@@ -2,8 +2,19 @@
 
 from __future__ import annotations
 
+from numba import njit
+
 from hil.control.base import (RAD_S_PER_RPM, ControlOutput, NominalModel, clamp,
                               integrate_unless_winding_up)
+
+
+@njit(cache=True)
+def pi_law(kp: float, ki: float, ts: float, i_max: float, integ: float, speed_ref_rpm: float,
+           speed_rpm: float) -> tuple[float, float]:
+    """One PI step: (iq* [A], the integrator's next value [A])."""
+    e = (speed_ref_rpm - speed_rpm) * RAD_S_PER_RPM
+    unsat = kp * e + integ
+    return clamp(unsat, i_max), integrate_unless_winding_up(integ, ki * ts * e, unsat, i_max)
 
 
 class PiController:
@@ -13,16 +24,14 @@ class PiController:
 
     def __init__(self, model: NominalModel, kp: float, ki: float) -> None:
         self.model = model
-        self.kp = kp
-        self.ki = ki
+        self.kp = float(kp)
+        self.ki = float(ki)
         self.integ = 0.0  # A
 
     def reset(self, speed_rpm: float = 0.0) -> None:
         self.integ = 0.0
 
     def step(self, speed_ref_rpm: float, speed_rpm: float, iq_meas_a: float) -> ControlOutput:
-        e = (speed_ref_rpm - speed_rpm) * RAD_S_PER_RPM
-        lim = self.model.i_max_a
-        unsat = self.kp * e + self.integ
-        self.integ = integrate_unless_winding_up(self.integ, self.ki * self.model.ts_s * e, unsat, lim)
-        return ControlOutput(clamp(unsat, lim), 0.0, 0.0, 0.0)
+        m = self.model
+        iq_ref, self.integ = pi_law(self.kp, self.ki, m.ts_s, m.i_max_a, self.integ, speed_ref_rpm, speed_rpm)
+        return ControlOutput(iq_ref, 0.0, 0.0, 0.0)

@@ -12,13 +12,32 @@ kp = (c + k1)/a0 + k3/phi and ki = c*(k1/a0 + k3/phi).
 
 from __future__ import annotations
 
+from numba import njit
+
 from hil.control.base import (RAD_S_PER_RPM, ControlOutput, NominalModel, clamp,
                               integrate_unless_winding_up)
 from hil.control.smdo import SlidingModeDisturbanceObserver, sat
 
 
+@njit(cache=True)
 def sign(x: float) -> float:
     return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
+
+
+@njit(cache=True)
+def smc_law(c: float, k1: float, k3: float, phi: float, use_sign: bool, a0: float, ts: float, i_max: float,
+            sigma: float, speed_ref_rpm: float, speed_rpm: float, compensate: bool,
+            d_hat: float) -> tuple[float, float, float]:
+    """One SMC step: (iq* [A], s [rad/s], the surface integral's next value [rad]). With ``compensate``
+    the observer's ``d_hat`` [rad/s^2] is added as +d_hat/a0."""
+    w = speed_rpm * RAD_S_PER_RPM
+    e = speed_ref_rpm * RAD_S_PER_RPM - w
+    s = e + c * sigma
+    sw = sign(s) if use_sign else sat(s / phi)
+    unsat = (c * e + k1 * s) / a0 + k3 * sw
+    if compensate:
+        unsat += d_hat / a0
+    return clamp(unsat, i_max), s, integrate_unless_winding_up(sigma, ts * e, unsat, i_max)
 
 
 class SmcController:
@@ -29,10 +48,10 @@ class SmcController:
         if switching not in ("sign", "sat"):
             raise ValueError(f"switching must be 'sign' or 'sat', not {switching!r}")
         self.model = model
-        self.c = c
-        self.k1 = k1
-        self.k3 = k3
-        self.phi = phi
+        self.c = float(c)
+        self.k1 = float(k1)
+        self.k3 = float(k3)
+        self.phi = float(phi)
         self.switching = switching
         self.observer = observer
         self.name = "smc-smdo" if observer is not None else f"smc-{switching}"
@@ -45,16 +64,10 @@ class SmcController:
 
     def step(self, speed_ref_rpm: float, speed_rpm: float, iq_meas_a: float) -> ControlOutput:
         m = self.model
-        w = speed_rpm * RAD_S_PER_RPM
-        e = speed_ref_rpm * RAD_S_PER_RPM - w
-        s = e + self.c * self.sigma
-        sw = sign(s) if self.switching == "sign" else sat(s / self.phi)
-        unsat = (self.c * e + self.k1 * s) / m.a0 + self.k3 * sw
-        d_hat_nm = 0.0
+        d_hat = 0.0
         if self.observer is not None:
-            d_hat = self.observer.update(w, iq_meas_a)
-            unsat += d_hat / m.a0
-            d_hat_nm = m.inertia_kgm2 * d_hat
-        lim = m.i_max_a
-        self.sigma = integrate_unless_winding_up(self.sigma, m.ts_s * e, unsat, lim)
-        return ControlOutput(clamp(unsat, lim), 0.0, d_hat_nm, s)
+            d_hat = self.observer.update(speed_rpm * RAD_S_PER_RPM, iq_meas_a)
+        iq_ref, s, self.sigma = smc_law(self.c, self.k1, self.k3, self.phi, self.switching == "sign", m.a0,
+                                        m.ts_s, m.i_max_a, self.sigma, speed_ref_rpm, speed_rpm,
+                                        self.observer is not None, d_hat)
+        return ControlOutput(iq_ref, 0.0, m.inertia_kgm2 * d_hat, s)

@@ -13,17 +13,28 @@ this one converges to a constant disturbance with zero error. Torque estimate: T
 
 from __future__ import annotations
 
+from numba import njit
+
 from hil.control.base import NominalModel
 
 
+@njit(cache=True)
 def sat(x: float) -> float:
     return 1.0 if x > 1.0 else (-1.0 if x < -1.0 else x)
+
+
+@njit(cache=True)
+def smdo_law(a0: float, ts: float, l1: float, l2: float, phi0: float, w_hat: float, d_hat: float,
+             w: float, iq: float) -> tuple[float, float]:
+    """One observer step from speed ``w`` [rad/s] and measured ``iq`` [A]: the next (w_hat, d_hat)."""
+    v = sat((w - w_hat) / phi0)
+    return w_hat + ts * (a0 * iq - d_hat + l1 * v), d_hat + ts * (-l2 * v)
 
 
 class SlidingModeDisturbanceObserver:
     def __init__(self, model: NominalModel, omega_o: float, phi0: float) -> None:
         self.model = model
-        self.phi0 = phi0
+        self.phi0 = float(phi0)
         self.l1 = 2.0 * omega_o * phi0
         self.l2 = omega_o * omega_o * phi0
         self.w_hat = 0.0
@@ -36,9 +47,8 @@ class SlidingModeDisturbanceObserver:
     def update(self, w: float, iq: float) -> float:
         """Feed one sample (speed [rad/s], measured iq [A]); return d_hat [rad/s^2]."""
         m = self.model
-        v = sat((w - self.w_hat) / self.phi0)
-        self.w_hat += m.ts_s * (m.a0 * iq - self.d_hat + self.l1 * v)
-        self.d_hat += m.ts_s * (-self.l2 * v)
+        self.w_hat, self.d_hat = smdo_law(m.a0, m.ts_s, self.l1, self.l2, self.phi0, self.w_hat, self.d_hat,
+                                          float(w), float(iq))
         return self.d_hat
 
     @property

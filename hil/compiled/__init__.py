@@ -1,0 +1,127 @@
+"""The compiled lock-step path: :func:`hil.app.sim.simulate` without Python in the cycle.
+
+:func:`simulate_compiled` runs one scenario the way the Python nodes do (same plant kernel, same control
+laws, same DBC quantisation, same one-cycle timing) in one numba kernel, and returns the same merged
+signals bit for bit (tests/unit/test_compiled.py). :func:`simulate_batch` runs N parameter sets of one
+scenario in one call, in parallel over the runs (numba ``prange``); each member equals its single run.
+
+Where the kernel does not apply (bus faults, which the Python nodes inject; a controller kind it does not
+know; a non-linear loop signal in the DBC; a value outside a signal's DBC range, which the node path
+reports as an error) these return None / fall back, and the caller runs the Python nodes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from hil.compiled.inputs import QUANTISED, LockstepInputs, build_inputs, has_bus_faults
+from hil.compiled.loop import N_CTRL_FIELDS, N_PLANT_FIELDS, NL, OK, OUT_OF_RANGE, run_batch, run_lockstep
+from hil.config import GainSet, PlantConfig, Scenario
+from hil.errors import DbcError
+from hil.node.ctrl import CTRL_RECORD_FIELDS
+from hil.node.plant import RECORD_FIELDS
+from hil.plant.system import NX
+from hil.record.signals import merge
+
+__all__ = ["BatchMember", "build_inputs", "has_bus_faults", "run_checked", "simulate_batch",
+           "simulate_compiled"]
+
+if len(RECORD_FIELDS) != N_PLANT_FIELDS or len(CTRL_RECORD_FIELDS) != N_CTRL_FIELDS:
+    raise ImportError("hil.compiled.loop writes a record layout that hil.node no longer has; update it")
+
+
+def _signals(plant_rows: np.ndarray, ctrl_rows: np.ndarray) -> dict[str, np.ndarray]:
+    plant = {name: plant_rows[:, i].copy() for i, name in enumerate(RECORD_FIELDS)}
+    ctrl = {name: ctrl_rows[:, i].copy() for i, name in enumerate(CTRL_RECORD_FIELDS)}
+    return merge(plant, ctrl)
+
+
+def run_checked(inp: LockstepInputs) -> dict[str, np.ndarray]:
+    """Run prepared inputs; DbcError naming the signal and the time if a frame value left its DBC range
+    (the node path raises there too, with the value)."""
+    n = len(inp.t)
+    plant_rows = np.zeros((n, N_PLANT_FIELDS))
+    ctrl_rows = np.zeros((n, N_CTRL_FIELDS))
+    done, status = run_lockstep(inp.p.copy(), np.zeros(NX), inp.t, inp.ref, inp.load, inp.grade, inp.ev_k,
+                                inp.ev_v, inp.sf, inp.noise, inp.law, inp.q, inp.cycle_s, inp.vcu_period,
+                                inp.wheel, plant_rows, ctrl_rows)
+    if status != OK:
+        raise DbcError(out_of_range_text(status, done * inp.cycle_s))
+    return _signals(plant_rows, ctrl_rows)
+
+
+def out_of_range_text(status: int, t_s: float) -> str:
+    msg, sig = QUANTISED[status - OUT_OF_RANGE]
+    return f"{msg}: signal {sig} left its DBC range at t = {t_s:.3f} s"
+
+
+def run_inputs(inp: LockstepInputs) -> dict[str, np.ndarray] | None:
+    """Run prepared inputs; None if a frame value left its DBC range (the node path names the error)."""
+    try:
+        return run_checked(inp)
+    except DbcError:
+        return None
+
+
+def simulate_compiled(scenario: Scenario, controller: str, gains: GainSet, plant_cfg: PlantConfig,
+                      nominal_cfg: PlantConfig | None = None) -> dict[str, np.ndarray] | None:
+    """The merged signals of one lock-step run, or None where the compiled loop does not apply."""
+    inp = build_inputs(scenario, controller, gains, plant_cfg, nominal_cfg)
+    return None if inp is None else run_inputs(inp)
+
+
+@dataclass(frozen=True)
+class BatchMember:
+    """One run of a batch: the true plant, the scenario variant, the gains, and the nominal plant the
+    controller and the current loop were tuned to (None: the true plant)."""
+
+    scenario: Scenario
+    controller: str
+    gains: GainSet
+    plant_cfg: PlantConfig
+    nominal_cfg: PlantConfig | None = None
+
+
+def _stack(rows: Sequence[np.ndarray], width: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of unequal length as one zero-padded array, and their lengths."""
+    lengths = np.array([len(r) for r in rows], dtype=np.int64)
+    shape = (len(rows), max(int(lengths.max(initial=0)), 1)) + (() if width is None else (width,))
+    dtype = rows[0].dtype if rows else float
+    out = np.zeros(shape, dtype=dtype)
+    for i, r in enumerate(rows):
+        out[i, : len(r)] = r
+    return out, lengths
+
+
+def simulate_batch(members: Sequence[BatchMember]) -> list[dict[str, np.ndarray] | None]:
+    """Run every member in parallel; each result equals ``simulate_compiled`` of that member (None where
+    the compiled loop does not apply). Members must share the cycle grid (duration and cycle rate)."""
+    built = [build_inputs(m.scenario, m.controller, m.gains, m.plant_cfg, m.nominal_cfg) for m in members]
+    idx = [i for i, b in enumerate(built) if b is not None]
+    results: list[dict[str, np.ndarray] | None] = [None] * len(members)
+    if not idx:
+        return results
+    inp = [built[i] for i in idx]
+    first = inp[0]
+    if any(len(b.t) != len(first.t) or b.cycle_s != first.cycle_s or b.vcu_period != first.vcu_period
+           or not np.array_equal(b.q, first.q) for b in inp):
+        raise ValueError("simulate_batch: members must share duration, cycle rate and DBC")
+    m, n = len(inp), len(first.t)
+    ev_k, n_ev = _stack([b.ev_k for b in inp])
+    ev_v, _ = _stack([b.ev_v for b in inp], width=4)
+    sf, n_sf = _stack([b.sf for b in inp], width=4)
+    noise, _ = _stack([b.noise for b in inp])
+    plant_rows = np.zeros((m, n, N_PLANT_FIELDS))
+    ctrl_rows = np.zeros((m, n, N_CTRL_FIELDS))
+    status = np.zeros((m, 2), dtype=np.int64)
+    run_batch(np.stack([b.p for b in inp]), np.zeros((m, NX)), first.t, np.stack([b.ref for b in inp]),
+              np.stack([b.load for b in inp]), np.stack([b.grade for b in inp]), ev_k, ev_v, n_ev, sf, n_sf,
+              noise, np.stack([b.law for b in inp]).reshape(m, NL), first.q, first.cycle_s, first.vcu_period,
+              np.stack([b.wheel for b in inp]), plant_rows, ctrl_rows, status)
+    for j, i in enumerate(idx):
+        if status[j, 1] == OK:
+            results[i] = _signals(plant_rows[j], ctrl_rows[j])
+    return results

@@ -1,0 +1,138 @@
+"""The compiled loop's flat inputs, built from the same objects the Python nodes are built from: a
+:class:`~hil.node.plant.PlantNode` (plant parameters, schedule, VCU period, sensor faults and their noise
+generator), the controller from :func:`hil.control.make_controller`, and the DBC's quantisers.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from hil.canbus.codec import DEFAULT_DBC, Codec
+from hil.compiled.loop import (L_A0, L_C, L_IMAX, L_J0, L_K1, L_K3, L_KI, L_KIND, L_KP, L_L1, L_L2, L_OBS,
+                               L_PHI, L_PHI0, L_SIGN, L_TS, LAW_PI, LAW_SMC, NL, NQ, Q_CMD_ID, Q_CMD_IQ,
+                               Q_FB_ID, Q_FB_IQ, Q_FB_SPEED, Q_REQ_SPEED, SF_NOISE, SF_OFFSET, SF_STUCK)
+from hil.config import BUS_FAULTS, GainSet, PlantConfig, Scenario
+from hil.control import make_controller, nominal_model
+from hil.control.pi import PiController
+from hil.control.smc import SmcController
+from hil.node.plant import PlantNode
+from hil.plant.system import P_DECOUPLE, P_FLUX0, P_KID, P_KIQ, P_KPD, P_KPQ, P_LD0, P_LQ0
+
+#: (message, signal) of each quantiser row of the loop
+QUANTISED = {Q_FB_SPEED: ("INV_Feedback", "Fb_Speed"), Q_FB_IQ: ("INV_Feedback", "Fb_Iq"),
+             Q_FB_ID: ("INV_Feedback", "Fb_Id"), Q_CMD_IQ: ("MCU_CurrentCmd", "CurrentCmd_IqRef"),
+             Q_CMD_ID: ("MCU_CurrentCmd", "CurrentCmd_IdRef"),
+             Q_REQ_SPEED: ("VCU_SpeedRequest", "SpeedReq_Speed")}
+#: the current loop's gains and nominal model: the firmware keeps them when the true machine differs
+FIRMWARE_SLOTS = (P_KPD, P_KID, P_KPQ, P_KIQ, P_LD0, P_LQ0, P_FLUX0, P_DECOUPLE)
+SENSOR_KINDS = {"speed-offset": SF_OFFSET, "speed-noise": SF_NOISE, "speed-stuck": SF_STUCK}
+
+_quantiser_cache: dict[tuple[str, int, int], np.ndarray | None] = {}
+
+
+def quantiser_terms(dbc: Path = DEFAULT_DBC) -> np.ndarray | None:
+    """The loop's quantiser rows from the DBC (cached per file path, size and mtime); None if a signal is
+    not linear (the compiled loop then does not apply)."""
+    st = dbc.stat()
+    key = (str(dbc), st.st_size, st.st_mtime_ns)
+    if key not in _quantiser_cache:
+        codec = Codec(dbc)
+        q = np.zeros((NQ, 4))
+        for row, (msg, sig) in QUANTISED.items():
+            terms = codec.quantiser(msg).linear_terms(sig)
+            if terms is None:
+                _quantiser_cache[key] = None
+                break
+            q[row] = terms
+        else:
+            _quantiser_cache[key] = q
+    return _quantiser_cache[key]
+
+
+@dataclass
+class LockstepInputs:
+    """Everything :func:`hil.compiled.loop.run_lockstep` needs for one run."""
+
+    p: np.ndarray
+    t: np.ndarray
+    ref: np.ndarray
+    load: np.ndarray
+    grade: np.ndarray
+    ev_k: np.ndarray
+    ev_v: np.ndarray
+    sf: np.ndarray
+    noise: np.ndarray
+    law: np.ndarray
+    q: np.ndarray
+    cycle_s: float
+    vcu_period: int
+    wheel: np.ndarray
+
+
+def has_bus_faults(scenario: Scenario) -> bool:
+    return any(e.kind in BUS_FAULTS for e in scenario.faults)
+
+
+def controller_law(controller: object) -> np.ndarray | None:
+    """The law vector of a controller built by make_controller; None for a kind the loop does not know."""
+    law = np.zeros(NL)
+    m = getattr(controller, "model", None)
+    if m is None:
+        return None
+    law[L_A0], law[L_TS], law[L_IMAX], law[L_J0] = m.a0, m.ts_s, m.i_max_a, m.inertia_kgm2
+    if type(controller) is PiController:
+        law[L_KIND], law[L_KP], law[L_KI] = LAW_PI, controller.kp, controller.ki
+        return law
+    if type(controller) is SmcController:
+        law[L_KIND] = LAW_SMC
+        law[L_C], law[L_K1], law[L_K3], law[L_PHI] = controller.c, controller.k1, controller.k3, controller.phi
+        law[L_SIGN] = 1.0 if controller.switching == "sign" else 0.0
+        obs = controller.observer
+        if obs is not None:
+            law[L_OBS], law[L_L1], law[L_L2], law[L_PHI0] = 1.0, obs.l1, obs.l2, obs.phi0
+        return law
+    return None
+
+
+def build_inputs(scenario: Scenario, controller: str, gains: GainSet, plant_cfg: PlantConfig,
+                 nominal_cfg: PlantConfig | None = None) -> LockstepInputs | None:
+    """The run's inputs, or None where the compiled loop does not apply (bus faults, an unknown controller
+    kind, a non-linear loop signal). ``nominal_cfg`` (default ``plant_cfg``) is what the speed controller
+    and the current loop's firmware were tuned to; ``plant_cfg`` is the true machine."""
+    if has_bus_faults(scenario):
+        return None
+    q = quantiser_terms()
+    nominal = plant_cfg if nominal_cfg is None else nominal_cfg
+    law = controller_law(make_controller(controller, gains, nominal_model(nominal)))
+    if q is None or law is None:
+        return None
+    node = PlantNode(plant_cfg, scenario)
+    p = node.plant.p.copy()
+    if nominal_cfg is not None:
+        p_nom = PlantNode(nominal_cfg, scenario).plant.p
+        for slot in FIRMWARE_SLOTS:
+            p[slot] = p_nom[slot]
+    sched = node.schedule
+    ev_k = np.array(sorted(sched.param_events), dtype=np.int64)
+    ev_v = np.full((len(ev_k), 4), np.nan)
+    for i, k in enumerate(ev_k):
+        e = sched.param_events[int(k)]
+        for j, v in enumerate((e.inertia_kgm2, e.rs_ohm, e.flux_wb,
+                               None if e.vdc_v is None else e.vdc_v / math.sqrt(3.0))):
+            if v is not None:
+                ev_v[i, j] = v
+    sf = np.array([(SENSOR_KINDS[e.kind], e.t, e.t + e.duration_s, e.value or 0.0)
+                   for e in node.sensor_faults], dtype=float).reshape(-1, 4)
+    t_cycle = np.arange(sched.n_cycles) * sched.cycle_s  # the node's k * cycle_s
+    draws = sum(int(np.count_nonzero((row[1] <= t_cycle) & (t_cycle < row[2])))
+                for row in sf if row[0] == SF_NOISE)
+    noise = node.sensor.rng.standard_normal(draws) if draws else np.zeros(0)
+    veh = plant_cfg.vehicle
+    return LockstepInputs(p=p, t=np.asarray(sched.t, dtype=float), ref=np.array(sched.speed_ref_rpm),
+                          load=np.array(sched.load_torque_nm), grade=np.array(sched.grade_pct), ev_k=ev_k,
+                          ev_v=ev_v, sf=sf, noise=noise, law=law, q=q, cycle_s=sched.cycle_s,
+                          vcu_period=node.vcu_period, wheel=np.array([veh.wheel_radius_m, veh.gear_ratio]))

@@ -1,0 +1,190 @@
+"""The lock-step cycle of :mod:`hil.app.sim` as one numba kernel: rest-of-bus VCU, the plant node's sensors
+(with the scenario's sensor faults), the DBC quantisation of the three loop frames, the controller node and
+its law, the plant node's parameter events, physics step and record.
+
+It composes the same compiled functions the Python nodes call (the plant's :func:`run_cycle`, the
+controllers' ``*_law``), so both paths compute the same numbers operation for operation; what is
+re-expressed here is only the nodes' bookkeeping (which value goes where in cycle k), and the equality
+test (tests/unit/test_compiled.py) holds it to the node path bit for bit.
+
+Inputs are flat arrays (see :mod:`hil.compiled.inputs` for how they are built):
+
+- ``q``: 6 x 4 quantiser terms (scale, offset, lo, hi) for Fb_Speed, Fb_Iq, Fb_Id, CurrentCmd_IqRef,
+  CurrentCmd_IdRef, SpeedReq_Speed;
+- ``law``: the controller (:data:`LAW_FIELDS`);
+- ``ev_k``, ``ev_v``: parameter events (cycle, then J, Rs, flux, v_max with NaN for "unchanged");
+- ``sf``: sensor faults in scenario order (kind, t_start, t_end, value), ``noise``: the standard normal
+  draws of the node's generator, in the order the node would draw them.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from hil.control.pi import pi_law
+from hil.control.smc import smc_law
+from hil.control.smdo import smdo_law
+from hil.plant.system import (P_B, P_FLUX, P_J, P_RS, P_VMAX, RPM_PER_RAD_S, X_ID, X_IQ, X_TE, X_TL, X_VLIM,
+                              X_W, run_cycle)
+
+RAD_S_PER_RPM = 2.0 * math.pi / 60.0
+
+# quantiser rows
+Q_FB_SPEED, Q_FB_IQ, Q_FB_ID, Q_CMD_IQ, Q_CMD_ID, Q_REQ_SPEED, NQ = range(7)
+# the controller: kind and its parameters
+LAW_FIELDS = ("kind", "kp", "ki", "c", "k1", "k3", "phi", "use_sign", "observer", "l1", "l2", "phi0",
+              "a0", "ts", "i_max", "j0")
+(L_KIND, L_KP, L_KI, L_C, L_K1, L_K3, L_PHI, L_SIGN, L_OBS, L_L1, L_L2, L_PHI0, L_A0, L_TS, L_IMAX, L_J0,
+ NL) = range(17)
+LAW_PI, LAW_SMC = 0, 1
+# sensor faults
+SF_OFFSET, SF_NOISE, SF_STUCK = 0, 1, 2
+# record columns: hil.node.plant.RECORD_FIELDS and hil.node.ctrl.CTRL_RECORD_FIELDS (checked on import of
+# hil.compiled)
+N_PLANT_FIELDS = 14
+N_CTRL_FIELDS = 7
+# status: OK, or OUT_OF_RANGE + the quantiser row of the value that left its DBC range
+OK, OUT_OF_RANGE = 0, 1
+
+
+@njit(cache=True)
+def quantise(v: float, q: np.ndarray, row: int) -> tuple[float, bool]:
+    """The bus round trip of one linear signal (Quantiser.q): the decoded value, and whether it was in range."""
+    scale = q[row, 0]
+    offset = q[row, 1]
+    raw = np.rint((v - offset) / scale)
+    return raw * scale + offset, q[row, 2] <= v <= q[row, 3]
+
+
+@njit(cache=True)
+def faulty_speed(speed: float, t: float, sf: np.ndarray, noise: np.ndarray, state: np.ndarray) -> float:
+    """PlantNode._faulty_speed; ``state`` = [stuck (0/1), stuck value, next noise draw]."""
+    for i in range(sf.shape[0]):
+        kind = int(sf[i, 0])
+        active = sf[i, 1] <= t < sf[i, 2]
+        if kind == SF_STUCK:
+            if active and state[0] == 0.0:
+                state[1] = speed
+            state[0] = 1.0 if active else 0.0
+        elif active and kind == SF_OFFSET:
+            speed += sf[i, 3]
+        elif active and kind == SF_NOISE:
+            j = int(state[2])
+            speed += 0.0 + sf[i, 3] * noise[j]
+            state[2] = j + 1
+    return state[1] if state[0] != 0.0 else speed
+
+
+@njit(cache=True)
+def control_step(law: np.ndarray, cs: np.ndarray, speed_ref: float, speed: float, iq: float) -> tuple:
+    """The controller's step on the quantised feedback; ``cs`` = [integrator or sigma, w_hat, d_hat].
+    Returns (iq*, d_hat [N*m], s)."""
+    if int(law[L_KIND]) == LAW_PI:
+        iq_ref, cs[0] = pi_law(law[L_KP], law[L_KI], law[L_TS], law[L_IMAX], cs[0], speed_ref, speed)
+        return iq_ref, 0.0, 0.0
+    observer = law[L_OBS] != 0.0
+    d_hat = 0.0
+    if observer:
+        cs[1], cs[2] = smdo_law(law[L_A0], law[L_TS], law[L_L1], law[L_L2], law[L_PHI0], cs[1], cs[2],
+                                speed * RAD_S_PER_RPM, iq)
+        d_hat = cs[2]
+    iq_ref, s, cs[0] = smc_law(law[L_C], law[L_K1], law[L_K3], law[L_PHI], law[L_SIGN] != 0.0, law[L_A0],
+                               law[L_TS], law[L_IMAX], cs[0], speed_ref, speed, observer, d_hat)
+    return iq_ref, law[L_J0] * d_hat, s
+
+
+@njit(cache=True)
+def run_lockstep(p: np.ndarray, x: np.ndarray, t: np.ndarray, ref: np.ndarray, load: np.ndarray,
+                 grade: np.ndarray, ev_k: np.ndarray, ev_v: np.ndarray, sf: np.ndarray, noise: np.ndarray,
+                 law: np.ndarray, q: np.ndarray, cycle_s: float, vcu_period: int, wheel: np.ndarray,
+                 plant_rows: np.ndarray, ctrl_rows: np.ndarray) -> tuple[int, int]:
+    """Run every cycle of ``t`` in place (``x`` the plant state, rows the records); (cycles done, status)."""
+    n = t.shape[0]
+    cs = np.zeros(3)
+    sensor = np.zeros(3)
+    speed_ref_c = 0.0
+    iq_cmd = 0.0
+    id_cmd = 0.0
+    n_ev = ev_k.shape[0]
+    i_ev = 0
+    for k in range(n):
+        if k % vcu_period == 0:  # VCU_SpeedRequest
+            speed_ref_c, ok = quantise(ref[k], q, Q_REQ_SPEED)
+            if not ok:
+                return k, OUT_OF_RANGE + Q_REQ_SPEED
+        speed = x[X_W] * RPM_PER_RAD_S  # INV_Feedback
+        if sf.shape[0]:
+            speed = faulty_speed(speed, k * cycle_s, sf, noise, sensor)
+        fb_speed, ok1 = quantise(speed, q, Q_FB_SPEED)
+        fb_iq, ok2 = quantise(x[X_IQ], q, Q_FB_IQ)
+        _fb_id, ok3 = quantise(x[X_ID], q, Q_FB_ID)
+        if not (ok1 and ok2 and ok3):
+            return k, OUT_OF_RANGE + (Q_FB_SPEED if not ok1 else (Q_FB_IQ if not ok2 else Q_FB_ID))
+        if k == 0:  # the controller node's first feedback: bumpless reset from the measured speed
+            cs[1] = fb_speed * RAD_S_PER_RPM
+        iq_ref, d_hat_nm, s = control_step(law, cs, speed_ref_c, fb_speed, fb_iq)
+        ctrl_rows[k, 0] = k
+        ctrl_rows[k, 1] = speed_ref_c
+        ctrl_rows[k, 2] = fb_speed
+        ctrl_rows[k, 3] = iq_ref
+        ctrl_rows[k, 4] = d_hat_nm
+        ctrl_rows[k, 5] = s
+        ctrl_rows[k, 6] = 1.0  # ControllerState.RUN
+        cmd_iq, ok1 = quantise(iq_ref, q, Q_CMD_IQ)  # MCU_CurrentCmd
+        cmd_id, ok2 = quantise(0.0, q, Q_CMD_ID)
+        if not (ok1 and ok2):
+            return k, OUT_OF_RANGE + (Q_CMD_IQ if not ok1 else Q_CMD_ID)
+        while i_ev < n_ev and ev_k[i_ev] == k:  # the plant node's parameter event of cycle k
+            for j, slot in enumerate((P_J, P_RS, P_FLUX, P_VMAX)):
+                if not math.isnan(ev_v[i_ev, j]):
+                    p[slot] = ev_v[i_ev, j]
+            i_ev += 1
+        advance(p, x, plant_rows, k, t[k], ref[k], load[k], grade[k], iq_cmd, id_cmd, wheel)
+        iq_cmd = cmd_iq
+        id_cmd = cmd_id
+    return n, OK
+
+
+@njit(cache=True)
+def advance(p: np.ndarray, x: np.ndarray, rows: np.ndarray, k: int, t: float, ref: float, load: float,
+            grade: float, iq_cmd: float, id_cmd: float, wheel: np.ndarray) -> None:
+    """PlantNode.advance with the inverter running: record the state at t_k, step the physics over cycle k.
+    ``wheel`` = (wheel radius [m], gear ratio) for the vehicle speed."""
+    speed = x[X_W] * RPM_PER_RAD_S
+    iq = x[X_IQ]
+    i_d = x[X_ID]
+    run_cycle(x, p, iq_cmd, id_cmd, True, load, grade)
+    tl = x[X_TL]
+    r = rows[k]
+    r[0] = t
+    r[1] = speed
+    r[2] = ref
+    r[3] = iq
+    r[4] = i_d
+    r[5] = iq_cmd
+    r[6] = id_cmd
+    r[7] = x[X_TE]
+    r[8] = tl
+    r[9] = tl + p[P_B] * x[X_W]
+    r[10] = x[X_W] * wheel[0] / wheel[1] * 3.6
+    r[11] = grade
+    r[12] = 1.0  # InverterState.RUN
+    r[13] = x[X_VLIM]
+
+
+@njit(cache=True, parallel=True)
+def run_batch(p: np.ndarray, x: np.ndarray, t: np.ndarray, ref: np.ndarray, load: np.ndarray,
+              grade: np.ndarray, ev_k: np.ndarray, ev_v: np.ndarray, n_ev: np.ndarray, sf: np.ndarray,
+              n_sf: np.ndarray, noise: np.ndarray, law: np.ndarray, q: np.ndarray, cycle_s: float,
+              vcu_period: int, wheel: np.ndarray, plant_rows: np.ndarray, ctrl_rows: np.ndarray,
+              status: np.ndarray) -> None:
+    """:func:`run_lockstep` for every member (first axis) in parallel; ``status[i]`` = (cycles, code)."""
+    for i in prange(p.shape[0]):
+        done, code = run_lockstep(p[i], x[i], t, ref[i], load[i], grade[i], ev_k[i, : n_ev[i]],
+                                  ev_v[i, : n_ev[i]], sf[i, : n_sf[i]], noise[i], law[i], q, cycle_s,
+                                  vcu_period, wheel[i], plant_rows[i], ctrl_rows[i])
+        status[i, 0] = done
+        status[i, 1] = code

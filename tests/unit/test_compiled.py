@@ -1,0 +1,151 @@
+"""The compiled lock-step path (hil.compiled) against the Python nodes (hil.app.sim with explicit quantisers):
+the same signals bit for bit, for every paper scenario x controller x gain set, for sensor faults and
+parameter events, for the car attached; the fall-backs; the batch form against single runs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hil.app.sim import Quantisers, simulate
+from hil.compiled import BatchMember, simulate_batch, simulate_compiled
+from hil.config import PlantConfig, Scenario, gain_set, load_plant_config, load_scenario, scenario_names
+from hil.control import CONTROLLERS
+from hil.errors import DbcError
+
+PAPER = [s for s in scenario_names() if s.startswith("paper-")]
+GAINS = ("fair", "paper")
+
+
+@pytest.fixture(scope="module")
+def quantisers() -> Quantisers:
+    return Quantisers.from_dbc()
+
+
+@pytest.fixture(scope="module")
+def plant() -> PlantConfig:
+    return load_plant_config()
+
+
+def nodes(scenario, controller, gains, plant_cfg, quantisers):
+    return simulate(scenario, controller, gains, plant_cfg, quantisers=quantisers)
+
+
+def assert_identical(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> None:
+    assert list(a) == list(b)
+    for key in a:
+        assert a[key].dtype == b[key].dtype, key
+        assert np.array_equal(a[key], b[key]), f"{key}: max |diff| {np.max(np.abs(a[key] - b[key]))}"
+
+
+def test_paper_scenarios_are_bit_identical(plant, quantisers):
+    assert len(PAPER) >= 5
+    for name in PAPER:
+        scenario = load_scenario(name)
+        for controller in CONTROLLERS:
+            for gains_name in GAINS:
+                gains = gain_set(gains_name)[1]
+                compiled = simulate_compiled(scenario, controller, gains, plant)
+                assert compiled is not None, (name, controller)
+                assert_identical(compiled, nodes(scenario, controller, gains, plant, quantisers))
+
+
+def test_simulate_dispatches_to_the_compiled_path(plant, monkeypatch):
+    scenario = load_scenario("paper-load-step")
+    gains = gain_set("fair")[1]
+    calls = []
+    import hil.compiled
+
+    real = hil.compiled.simulate_compiled
+    monkeypatch.setattr(hil.compiled, "simulate_compiled", lambda *a: calls.append(a) or real(*a))
+    out = simulate(scenario, "smc-smdo", gains, plant)
+    assert len(calls) == 1 and len(out["t"]) == 2000
+
+
+def _scenario(**extra) -> Scenario:
+    base = {"name": "t", "duration_s": 1.2, "speed_ref": [{"t": 0.0, "rpm": 2000}, {"t": 0.8, "rpm": -500}],
+            "load_torque": [{"t": 0.3, "nm": 30}]}
+    return Scenario.model_validate({**base, **extra})
+
+
+SENSOR_FAULTS = [
+    {"t": 0.1, "kind": "speed-noise", "duration_s": 0.4, "value": 3.0},
+    {"t": 0.2, "kind": "speed-offset", "duration_s": 0.5, "value": -20.0},
+    {"t": 0.3, "kind": "speed-noise", "duration_s": 0.1, "value": 1.0},  # overlapping draws
+    {"t": 0.6, "kind": "speed-stuck", "duration_s": 0.05},
+    {"t": 0.9, "kind": "speed-stuck", "duration_s": 0.2},
+]
+PARAMS = [{"t": 0.25, "inertia_kgm2": 0.17, "vdc_v": 600.0}, {"t": 0.5, "rs_ohm": 0.7, "flux_wb": 0.13}]
+
+
+@pytest.mark.parametrize("controller", CONTROLLERS)
+def test_sensor_faults_and_parameter_events_are_bit_identical(controller, plant, quantisers):
+    scenario = _scenario(faults=SENSOR_FAULTS, params=PARAMS)
+    gains = gain_set("paper")[1]
+    compiled = simulate_compiled(scenario, controller, gains, plant)
+    reference = nodes(scenario, controller, gains, plant, quantisers)
+    assert_identical(compiled, reference)
+    # the faults did act: the recorded measurement is held while the sensor is stuck
+    assert np.ptp(reference["speed"][600:650]) > 0.0
+
+
+def test_vehicle_load_is_bit_identical(plant, quantisers):
+    scenario = load_scenario("vehicle-hill-climb")
+    gains = gain_set("fair")[1]
+    assert_identical(simulate_compiled(scenario, "smc-smdo", gains, plant),
+                     nodes(scenario, "smc-smdo", gains, plant, quantisers))
+
+
+def test_bus_faults_stay_on_the_nodes(plant):
+    scenario = _scenario(faults=[{"t": 0.1, "kind": "drop", "duration_s": 0.1}])
+    assert simulate_compiled(scenario, "pi", gain_set("fair")[1], plant) is None
+
+
+def test_out_of_dbc_range_falls_back_to_the_nodes_error(plant):
+    # 500 A of current limit: the command leaves its DBC range; the node path raises, so must simulate
+    big = PlantConfig.model_validate({**plant.model_dump(), "inverter": {"i_max_a": 500.0}})
+    scenario = _scenario()
+    gains = gain_set("paper")[1]
+    assert simulate_compiled(scenario, "smc-sign", gains, big) is None
+    with pytest.raises(DbcError, match="CurrentCmd_IqRef .* outside its range"):
+        simulate(scenario, "smc-sign", gains, big)
+
+
+def test_nominal_plant_keeps_the_controller_and_firmware_tuned(plant, quantisers):
+    """A true machine that differs from the nominal one from t = 0 equals a parameter event at t = 0."""
+    drifted = PlantConfig.model_validate({**plant.model_dump(), "mechanics": {"inertia_kgm2": 0.15},
+                                          "motor": {**plant.motor.model_dump(), "rs_ohm": 0.6}})
+    gains = gain_set("fair")[1]
+    event = _scenario(params=[{"t": 0.0, "inertia_kgm2": 0.15, "rs_ohm": 0.6}])
+    assert_identical(simulate_compiled(_scenario(), "smc-smdo", gains, drifted, nominal_cfg=plant),
+                     nodes(event, "smc-smdo", gains, plant, quantisers))
+
+
+def test_batch_members_equal_their_single_runs(plant):
+    fair, paper = gain_set("fair")[1], gain_set("paper")[1]
+    drifted = PlantConfig.model_validate({**plant.model_dump(), "mechanics": {"inertia_kgm2": 0.06}})
+    members = [
+        BatchMember(_scenario(), "pi", fair, plant),
+        BatchMember(_scenario(faults=SENSOR_FAULTS), "smc-smdo", paper, plant),
+        BatchMember(_scenario(params=PARAMS), "smc-sign", fair, drifted, nominal_cfg=plant),
+        BatchMember(_scenario(faults=[{"t": 0.1, "kind": "drop", "duration_s": 0.1}]), "pi", fair, plant),
+        BatchMember(_scenario(load_torque=[{"t": 0.4, "nm": 55}]), "smc-sat", paper, drifted),
+    ]
+    batch = simulate_batch(members)
+    assert batch[3] is None  # bus faults: not for the compiled loop
+    for member, result in zip(members, batch):
+        if result is None:
+            continue
+        single = simulate_compiled(member.scenario, member.controller, member.gains, member.plant_cfg,
+                                   member.nominal_cfg)
+        assert_identical(result, single)
+    assert not np.array_equal(batch[0]["speed"], batch[4]["speed"])
+
+
+def test_out_of_range_names_the_signal_and_time(plant):
+    from hil.compiled import build_inputs, run_checked
+
+    big = PlantConfig.model_validate({**plant.model_dump(), "inverter": {"i_max_a": 500.0}})
+    inp = build_inputs(_scenario(), "smc-sign", gain_set("paper")[1], big)
+    with pytest.raises(DbcError, match=r"MCU_CurrentCmd: signal CurrentCmd_IqRef left its DBC range at t = 0\.000 s"):
+        run_checked(inp)
