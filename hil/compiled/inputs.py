@@ -5,6 +5,7 @@ generator), the controller from :func:`hil.control.make_controller`, and the DBC
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,7 +21,7 @@ from hil.control import make_controller, nominal_model
 from hil.control.pi import PiController
 from hil.control.smc import SmcController
 from hil.node.plant import PlantNode
-from hil.plant.system import P_DECOUPLE, P_FLUX0, P_KID, P_KIQ, P_KPD, P_KPQ, P_LD0, P_LQ0
+from hil.plant.system import Plant, P_DECOUPLE, P_FLUX0, P_KID, P_KIQ, P_KPD, P_KPQ, P_LD0, P_LQ0
 
 #: (message, signal) of each quantiser row of the loop
 QUANTISED = {Q_FB_SPEED: ("INV_Feedback", "Fb_Speed"), Q_FB_IQ: ("INV_Feedback", "Fb_Iq"),
@@ -89,7 +90,8 @@ def controller_law(controller: object) -> np.ndarray | None:
         return law
     if type(controller) is SmcController:
         law[L_KIND] = LAW_SMC
-        law[L_C], law[L_K1], law[L_K3], law[L_PHI] = controller.c, controller.k1, controller.k3, controller.phi
+        c = controller
+        law[L_C], law[L_K1], law[L_K3], law[L_PHI] = c.c, c.k1, c.k3, c.phi
         law[L_SIGN] = 1.0 if controller.switching == "sign" else 0.0
         obs = controller.observer
         if obs is not None:
@@ -103,17 +105,27 @@ def build_inputs(scenario: Scenario, controller: str, gains: GainSet, plant_cfg:
     """The run's inputs, or None where the compiled loop does not apply (bus faults, an unknown controller
     kind, a non-linear loop signal). ``nominal_cfg`` (default ``plant_cfg``) is what the speed controller
     and the current loop's firmware were tuned to; ``plant_cfg`` is the true machine."""
-    if has_bus_faults(scenario):
-        return None
+    plant = plant_inputs(scenario, plant_cfg, nominal_cfg)
+    return None if plant is None else with_controller(plant, controller, gains, nominal_cfg or plant_cfg)
+
+
+def with_controller(plant: LockstepInputs, controller: str, gains: GainSet,
+                    nominal_cfg: PlantConfig) -> LockstepInputs | None:
+    """``plant`` (from :func:`plant_inputs`) with the named controller, tuned to ``nominal_cfg``."""
+    law = controller_law(make_controller(controller, gains, nominal_model(nominal_cfg)))
+    return None if law is None else dataclasses.replace(plant, law=law)
+
+
+def plant_inputs(scenario: Scenario, plant_cfg: PlantConfig,
+                 nominal_cfg: PlantConfig | None = None) -> LockstepInputs | None:
+    """Everything but the controller (``law`` empty); None where the compiled loop does not apply."""
     q = quantiser_terms()
-    nominal = plant_cfg if nominal_cfg is None else nominal_cfg
-    law = controller_law(make_controller(controller, gains, nominal_model(nominal)))
-    if q is None or law is None:
+    if q is None or has_bus_faults(scenario):
         return None
     node = PlantNode(plant_cfg, scenario)
     p = node.plant.p.copy()
     if nominal_cfg is not None:
-        p_nom = PlantNode(nominal_cfg, scenario).plant.p
+        p_nom = Plant(nominal_cfg, scenario.load).p
         for slot in FIRMWARE_SLOTS:
             p[slot] = p_nom[slot]
     sched = node.schedule
@@ -134,5 +146,5 @@ def build_inputs(scenario: Scenario, controller: str, gains: GainSet, plant_cfg:
     veh = plant_cfg.vehicle
     return LockstepInputs(p=p, t=np.asarray(sched.t, dtype=float), ref=np.array(sched.speed_ref_rpm),
                           load=np.array(sched.load_torque_nm), grade=np.array(sched.grade_pct), ev_k=ev_k,
-                          ev_v=ev_v, sf=sf, noise=noise, law=law, q=q, cycle_s=sched.cycle_s,
+                          ev_v=ev_v, sf=sf, noise=noise, law=np.zeros(0), q=q, cycle_s=sched.cycle_s,
                           vcu_period=node.vcu_period, wheel=np.array([veh.wheel_radius_m, veh.gear_ratio]))

@@ -52,7 +52,7 @@ OK, OUT_OF_RANGE = 0, 1
 
 @njit(cache=True)
 def quantise(v: float, q: np.ndarray, row: int) -> tuple[float, bool]:
-    """The bus round trip of one linear signal (Quantiser.q): the decoded value, and whether it was in range."""
+    """The bus round trip of one linear signal (Quantiser.q): (decoded value, whether it was in range)."""
     scale = q[row, 0]
     offset = q[row, 1]
     raw = np.rint((v - offset) / scale)

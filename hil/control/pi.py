@@ -27,11 +27,13 @@ class PiController:
         self.kp = float(kp)
         self.ki = float(ki)
         self.integ = 0.0  # A
+        pi_law(self.kp, self.ki, model.ts_s, model.i_max_a, 0.0, 0.0, 0.0)  # load it now, not in cycle 0
 
     def reset(self, speed_rpm: float = 0.0) -> None:
         self.integ = 0.0
 
     def step(self, speed_ref_rpm: float, speed_rpm: float, iq_meas_a: float) -> ControlOutput:
         m = self.model
-        iq_ref, self.integ = pi_law(self.kp, self.ki, m.ts_s, m.i_max_a, self.integ, speed_ref_rpm, speed_rpm)
+        iq_ref, self.integ = pi_law(self.kp, self.ki, m.ts_s, m.i_max_a, self.integ, float(speed_ref_rpm),
+                                     float(speed_rpm))
         return ControlOutput(iq_ref, 0.0, 0.0, 0.0)

@@ -56,6 +56,8 @@ class SmcController:
         self.observer = observer
         self.name = "smc-smdo" if observer is not None else f"smc-{switching}"
         self.sigma = 0.0  # int(e) [rad]
+        smc_law(self.c, self.k1, self.k3, self.phi, switching == "sign", model.a0, model.ts_s, model.i_max_a,
+                0.0, 0.0, 0.0, observer is not None, 0.0)  # load the compiled law now, not in cycle 0
 
     def reset(self, speed_rpm: float = 0.0) -> None:
         self.sigma = 0.0
@@ -68,6 +70,6 @@ class SmcController:
         if self.observer is not None:
             d_hat = self.observer.update(speed_rpm * RAD_S_PER_RPM, iq_meas_a)
         iq_ref, s, self.sigma = smc_law(self.c, self.k1, self.k3, self.phi, self.switching == "sign", m.a0,
-                                        m.ts_s, m.i_max_a, self.sigma, speed_ref_rpm, speed_rpm,
+                                        m.ts_s, m.i_max_a, self.sigma, float(speed_ref_rpm), float(speed_rpm),
                                         self.observer is not None, d_hat)
         return ControlOutput(iq_ref, 0.0, m.inertia_kgm2 * d_hat, s)

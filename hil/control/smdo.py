@@ -39,6 +39,7 @@ class SlidingModeDisturbanceObserver:
         self.l2 = omega_o * omega_o * phi0
         self.w_hat = 0.0
         self.d_hat = 0.0  # rad/s^2
+        smdo_law(model.a0, model.ts_s, self.l1, self.l2, self.phi0, 0.0, 0.0, 0.0, 0.0)  # load it now
 
     def reset(self, speed_rad_s: float = 0.0) -> None:
         self.w_hat = speed_rad_s

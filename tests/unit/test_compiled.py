@@ -147,5 +147,6 @@ def test_out_of_range_names_the_signal_and_time(plant):
 
     big = PlantConfig.model_validate({**plant.model_dump(), "inverter": {"i_max_a": 500.0}})
     inp = build_inputs(_scenario(), "smc-sign", gain_set("paper")[1], big)
-    with pytest.raises(DbcError, match=r"MCU_CurrentCmd: signal CurrentCmd_IqRef left its DBC range at t = 0\.000 s"):
+    expected = r"MCU_CurrentCmd: signal CurrentCmd_IqRef left its DBC range at t = 0\.000 s"
+    with pytest.raises(DbcError, match=expected):
         run_checked(inp)
