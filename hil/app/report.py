@@ -454,8 +454,11 @@ def write_report(out_dir: Path, progress: bool = True, *, scenarios: list[str] |
     figs = _figures(out_dir, runs, SETS, ctrls, set(scens))
     t_total = time.perf_counter() - t_start
 
+    from hil.app.report_robustness import report_section
+
+    robust_md, robust = report_section(out_dir, scens, ctrls, workers)
     md = _markdown(runs, scens, ctrls, gains, table2, facts, margins, figs, q_label, speed_step,
-                   t_sims, t_total, workers)
+                   t_sims, t_total, workers) + robust_md
     path = out_dir / "report.md"
     path.write_text(md, encoding="utf-8")
     data = {
@@ -467,6 +470,7 @@ def write_report(out_dir: Path, progress: bool = True, *, scenarios: list[str] |
         "loops": margins,
         "physics": facts,
         "figures": [f for f, _ in figs],
+        "robustness": robust,
         "timing": {"simulations_s": t_sims, "total_s": time.perf_counter() - t_start, "workers": workers,
                    "runs": len(jobs), "per_run_s": {f"{k[0]}/{k[1]}/{k[2]}": v[2] for k, v in runs.items()}},
     }

@@ -1,4 +1,4 @@
-"""`hil`: the rig's command line (sim, run, run-all, report, replay, view, fault)."""
+"""`hil`: the rig's command line (sim, sweep, run, run-all, report, replay, view, fault)."""
 
 from __future__ import annotations
 
@@ -180,6 +180,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_report)
 
     from hil.cli.replay import add_replay_parser, add_view_parser
+    from hil.cli.sweep import add_sweep_parser
+
+    add_sweep_parser(sub)
 
     add_replay_parser(sub)
     add_view_parser(sub)
