@@ -189,11 +189,11 @@ class Quantiser:
         """(scale, offset, lo, hi) of a linear or identity payload signal, for a compiled :meth:`q`:
         ``raw = round-half-even((v - offset) / scale)``, decoded ``raw * scale + offset``, DbcError unless
         ``lo <= v <= hi``. None for a signal with any other conversion (choices, float signals)."""
-        for name, kind, scale, offset, lo, hi, _sig in self._sigs:
-            if name == signal:
-                if kind == _GENERIC:
+        for s in self.info.sigs:
+            if s.name == signal:
+                if s.kind not in (LINEAR, IDENTITY):
                     return None
-                return float(scale), float(offset), float(lo), float(hi)
+                return float(s.scale), float(s.offset), float(s.lo), float(s.hi)
         raise DbcError(f"{self.info.name}: no payload signal {signal!r}")
 
     def q(self, values: Mapping[str, Any]) -> dict[str, Any]:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -33,8 +34,9 @@ if len(RECORD_FIELDS) != N_PLANT_FIELDS or len(CTRL_RECORD_FIELDS) != N_CTRL_FIE
     raise ImportError("hil.compiled.loop writes a record layout that hil.node no longer has; update it")
 
 
-def _signals(plant_rows: np.ndarray, ctrl_rows: np.ndarray) -> dict[str, np.ndarray]:
+def _signals(plant_rows: np.ndarray, ctrl_rows: np.ndarray, inp: LockstepInputs) -> dict[str, np.ndarray]:
     plant = {name: plant_rows[:, i].copy() for i, name in enumerate(RECORD_FIELDS)}
+    plant["vehicle_speed"] = inp.vehicle_speed(plant["vehicle_speed"])  # the column holds the shaft speed
     ctrl = {name: ctrl_rows[:, i].copy() for i, name in enumerate(CTRL_RECORD_FIELDS)}
     return merge(plant, ctrl)
 
@@ -45,12 +47,12 @@ def run_checked(inp: LockstepInputs) -> dict[str, np.ndarray]:
     n = len(inp.t)
     plant_rows = np.zeros((n, N_PLANT_FIELDS))
     ctrl_rows = np.zeros((n, N_CTRL_FIELDS))
-    done, status = run_lockstep(inp.p.copy(), np.zeros(NX), inp.t, inp.ref, inp.load, inp.grade, inp.ev_k,
-                                inp.ev_v, inp.sf, inp.noise, inp.law, inp.q, inp.cycle_s, inp.vcu_period,
-                                inp.wheel, plant_rows, ctrl_rows)
+    done, status = run_lockstep(inp.machine.copy(), inp.drive.copy(), inp.load_rec, np.zeros(NX), inp.t,
+                                inp.ref, inp.load, inp.grade, inp.ev_k, inp.ev_v, inp.sf, inp.noise, inp.law,
+                                inp.q, inp.cycle_s, inp.vcu_period, plant_rows, ctrl_rows)
     if status != OK:
         raise DbcError(out_of_range_text(status, done * inp.cycle_s))
-    return _signals(plant_rows, ctrl_rows)
+    return _signals(plant_rows, ctrl_rows, inp)
 
 
 def out_of_range_text(status: int, t_s: float) -> str:
@@ -67,9 +69,10 @@ def run_inputs(inp: LockstepInputs) -> dict[str, np.ndarray] | None:
 
 
 def simulate_compiled(scenario: Scenario, controller: str, gains: GainSet, plant_cfg: PlantConfig,
-                      nominal_cfg: PlantConfig | None = None) -> dict[str, np.ndarray] | None:
+                      nominal_cfg: PlantConfig | None = None,
+                      dbc: Path | None = None) -> dict[str, np.ndarray] | None:
     """The merged signals of one lock-step run, or None where the compiled loop does not apply."""
-    inp = build_inputs(scenario, controller, gains, plant_cfg, nominal_cfg)
+    inp = build_inputs(scenario, controller, gains, plant_cfg, nominal_cfg, dbc)
     return None if inp is None else run_inputs(inp)
 
 
@@ -117,11 +120,14 @@ def simulate_batch(members: Sequence[BatchMember]) -> list[dict[str, np.ndarray]
     plant_rows = np.zeros((m, n, N_PLANT_FIELDS))
     ctrl_rows = np.zeros((m, n, N_CTRL_FIELDS))
     status = np.zeros((m, 2), dtype=np.int64)
-    run_batch(np.stack([b.p for b in inp]), np.zeros((m, NX)), first.t, np.stack([b.ref for b in inp]),
+    if len({b.load_rec.dtype for b in inp}) != 1:
+        raise ValueError("simulate_batch: members must share the load model")
+    run_batch(np.stack([b.machine for b in inp]), np.stack([b.drive for b in inp]),
+              np.stack([b.load_rec for b in inp]), np.zeros((m, NX)), first.t, np.stack([b.ref for b in inp]),
               np.stack([b.load for b in inp]), np.stack([b.grade for b in inp]), ev_k, ev_v, n_ev, sf, n_sf,
               noise, np.stack([b.law for b in inp]).reshape(m, NL), first.q, first.cycle_s, first.vcu_period,
-              np.stack([b.wheel for b in inp]), plant_rows, ctrl_rows, status)
+              plant_rows, ctrl_rows, status)
     for j, i in enumerate(idx):
         if status[j, 1] == OK:
-            results[i] = _signals(plant_rows[j], ctrl_rows[j])
+            results[i] = _signals(plant_rows[j], ctrl_rows[j], inp[j])
     return results

@@ -7,12 +7,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from hil.canbus.codec import DEFAULT_DBC, Codec
+from hil.canbus.codec import Codec, dbc_path
 from hil.compiled.loop import (L_A0, L_C, L_IMAX, L_J0, L_K1, L_K3, L_KI, L_KIND, L_KP, L_L1, L_L2, L_OBS,
                                L_PHI, L_PHI0, L_SIGN, L_TS, LAW_PI, LAW_SMC, NL, NQ, Q_CMD_ID, Q_CMD_IQ,
                                Q_FB_ID, Q_FB_IQ, Q_FB_SPEED, Q_REQ_SPEED, SF_NOISE, SF_OFFSET, SF_STUCK)
@@ -21,23 +22,25 @@ from hil.control import make_controller, nominal_model
 from hil.control.pi import PiController
 from hil.control.smc import SmcController
 from hil.node.plant import PlantNode
-from hil.plant.system import Plant, P_DECOUPLE, P_FLUX0, P_KID, P_KIQ, P_KPD, P_KPQ, P_LD0, P_LQ0
+from hil.plant.system import drive_record
 
 #: (message, signal) of each quantiser row of the loop
 QUANTISED = {Q_FB_SPEED: ("INV_Feedback", "Fb_Speed"), Q_FB_IQ: ("INV_Feedback", "Fb_Iq"),
              Q_FB_ID: ("INV_Feedback", "Fb_Id"), Q_CMD_IQ: ("MCU_CurrentCmd", "CurrentCmd_IqRef"),
              Q_CMD_ID: ("MCU_CurrentCmd", "CurrentCmd_IdRef"),
              Q_REQ_SPEED: ("VCU_SpeedRequest", "SpeedReq_Speed")}
-#: the current loop's gains and nominal model: the firmware keeps them when the true machine differs
-FIRMWARE_SLOTS = (P_KPD, P_KID, P_KPQ, P_KIQ, P_LD0, P_LQ0, P_FLUX0, P_DECOUPLE)
+#: the drive group's firmware fields (current-loop gains and its nominal machine): they keep the nominal
+#: values when the true machine differs; the rest of the group (DC link, current limit, timing) is hardware
+FIRMWARE_FIELDS = ("kpd", "kid", "kpq", "kiq", "ld0", "lq0", "flux0", "pp0", "rs0", "decouple")
 SENSOR_KINDS = {"speed-offset": SF_OFFSET, "speed-noise": SF_NOISE, "speed-stuck": SF_STUCK}
 
 _quantiser_cache: dict[tuple[str, int, int], np.ndarray | None] = {}
 
 
-def quantiser_terms(dbc: Path = DEFAULT_DBC) -> np.ndarray | None:
+def quantiser_terms(dbc: Path | None = None) -> np.ndarray | None:
     """The loop's quantiser rows from the DBC (cached per file path, size and mtime); None if a signal is
     not linear (the compiled loop then does not apply)."""
+    dbc = dbc_path(dbc)
     st = dbc.stat()
     key = (str(dbc), st.st_size, st.st_mtime_ns)
     if key not in _quantiser_cache:
@@ -58,7 +61,9 @@ def quantiser_terms(dbc: Path = DEFAULT_DBC) -> np.ndarray | None:
 class LockstepInputs:
     """Everything :func:`hil.compiled.loop.run_lockstep` needs for one run."""
 
-    p: np.ndarray
+    machine: np.ndarray
+    drive: np.ndarray
+    load_rec: np.ndarray
     t: np.ndarray
     ref: np.ndarray
     load: np.ndarray
@@ -71,7 +76,7 @@ class LockstepInputs:
     q: np.ndarray
     cycle_s: float
     vcu_period: int
-    wheel: np.ndarray
+    vehicle_speed: Callable[[np.ndarray], np.ndarray]
 
 
 def has_bus_faults(scenario: Scenario) -> bool:
@@ -101,11 +106,11 @@ def controller_law(controller: object) -> np.ndarray | None:
 
 
 def build_inputs(scenario: Scenario, controller: str, gains: GainSet, plant_cfg: PlantConfig,
-                 nominal_cfg: PlantConfig | None = None) -> LockstepInputs | None:
+                 nominal_cfg: PlantConfig | None = None, dbc: Path | None = None) -> LockstepInputs | None:
     """The run's inputs, or None where the compiled loop does not apply (bus faults, an unknown controller
     kind, a non-linear loop signal). ``nominal_cfg`` (default ``plant_cfg``) is what the speed controller
     and the current loop's firmware were tuned to; ``plant_cfg`` is the true machine."""
-    plant = plant_inputs(scenario, plant_cfg, nominal_cfg)
+    plant = plant_inputs(scenario, plant_cfg, nominal_cfg, dbc)
     return None if plant is None else with_controller(plant, controller, gains, nominal_cfg or plant_cfg)
 
 
@@ -116,18 +121,20 @@ def with_controller(plant: LockstepInputs, controller: str, gains: GainSet,
     return None if law is None else dataclasses.replace(plant, law=law)
 
 
-def plant_inputs(scenario: Scenario, plant_cfg: PlantConfig,
-                 nominal_cfg: PlantConfig | None = None) -> LockstepInputs | None:
-    """Everything but the controller (``law`` empty); None where the compiled loop does not apply."""
-    q = quantiser_terms()
+def plant_inputs(scenario: Scenario, plant_cfg: PlantConfig, nominal_cfg: PlantConfig | None = None,
+                 dbc: Path | None = None) -> LockstepInputs | None:
+    """Everything but the controller (``law`` empty); None where the compiled loop does not apply.
+    ``dbc``: the DBC whose quantisation the frames get (default :func:`hil.canbus.codec.dbc_path`)."""
+    q = quantiser_terms(dbc)
     if q is None or has_bus_faults(scenario):
         return None
     node = PlantNode(plant_cfg, scenario)
-    p = node.plant.p.copy()
+    plant = node.plant
+    drive = plant.drive.copy()
     if nominal_cfg is not None:
-        p_nom = Plant(nominal_cfg, scenario.load).p
-        for slot in FIRMWARE_SLOTS:
-            p[slot] = p_nom[slot]
+        nominal = drive_record(nominal_cfg)
+        for name in FIRMWARE_FIELDS:
+            drive[name] = nominal[name]
     sched = node.schedule
     ev_k = np.array(sorted(sched.param_events), dtype=np.int64)
     ev_v = np.full((len(ev_k), 4), np.nan)
@@ -143,8 +150,10 @@ def plant_inputs(scenario: Scenario, plant_cfg: PlantConfig,
     draws = sum(int(np.count_nonzero((row[1] <= t_cycle) & (t_cycle < row[2])))
                 for row in sf if row[0] == SF_NOISE)
     noise = node.sensor.rng.standard_normal(draws) if draws else np.zeros(0)
-    veh = plant_cfg.vehicle
-    return LockstepInputs(p=p, t=np.asarray(sched.t, dtype=float), ref=np.array(sched.speed_ref_rpm),
+    to_kmh = plant.load_model.speed_kmh
+    return LockstepInputs(machine=plant.machine.copy(), drive=drive, load_rec=plant.load_params.copy(),
+                          t=np.asarray(sched.t, dtype=float), ref=np.array(sched.speed_ref_rpm),
                           load=np.array(sched.load_torque_nm), grade=np.array(sched.grade_pct), ev_k=ev_k,
                           ev_v=ev_v, sf=sf, noise=noise, law=np.zeros(0), q=q, cycle_s=sched.cycle_s,
-                          vcu_period=node.vcu_period, wheel=np.array([veh.wheel_radius_m, veh.gear_ratio]))
+                          vcu_period=node.vcu_period,
+                          vehicle_speed=(lambda w: to_kmh(plant_cfg, w)) if to_kmh is not None else np.zeros_like)

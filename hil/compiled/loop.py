@@ -12,6 +12,7 @@ Inputs are flat arrays (see :mod:`hil.compiled.inputs` for how they are built):
 - ``q``: 6 x 4 quantiser terms (scale, offset, lo, hi) for Fb_Speed, Fb_Iq, Fb_Id, CurrentCmd_IqRef,
   CurrentCmd_IdRef, SpeedReq_Speed;
 - ``law``: the controller (:data:`LAW_FIELDS`);
+- ``machine``, ``drive``, ``load_rec``: the plant kernel's parameter groups (one-record structured arrays);
 - ``ev_k``, ``ev_v``: parameter events (cycle, then J, Rs, flux, v_max with NaN for "unchanged");
 - ``sf``: sensor faults in scenario order (kind, t_start, t_end, value), ``noise``: the standard normal
   draws of the node's generator, in the order the node would draw them.
@@ -27,8 +28,8 @@ from numba import njit, prange
 from hil.control.pi import pi_law
 from hil.control.smc import smc_law
 from hil.control.smdo import smdo_law
-from hil.plant.system import (P_B, P_FLUX, P_J, P_RS, P_VMAX, RPM_PER_RAD_S, X_ID, X_IQ, X_TE, X_TL, X_VLIM,
-                              X_W, run_cycle)
+from hil.plant.loads import NU, U_GRADE, U_TORQUE
+from hil.plant.system import RPM_PER_RAD_S, X_ID, X_IQ, X_TE, X_TL, X_VLIM, X_W, run_cycle
 
 RAD_S_PER_RPM = 2.0 * math.pi / 60.0
 
@@ -97,10 +98,10 @@ def control_step(law: np.ndarray, cs: np.ndarray, speed_ref: float, speed: float
 
 
 @njit(cache=True)
-def run_lockstep(p: np.ndarray, x: np.ndarray, t: np.ndarray, ref: np.ndarray, load: np.ndarray,
-                 grade: np.ndarray, ev_k: np.ndarray, ev_v: np.ndarray, sf: np.ndarray, noise: np.ndarray,
-                 law: np.ndarray, q: np.ndarray, cycle_s: float, vcu_period: int, wheel: np.ndarray,
-                 plant_rows: np.ndarray, ctrl_rows: np.ndarray) -> tuple[int, int]:
+def run_lockstep(machine: np.ndarray, drive: np.ndarray, load_rec: np.ndarray, x: np.ndarray, t: np.ndarray,
+                 ref: np.ndarray, load: np.ndarray, grade: np.ndarray, ev_k: np.ndarray, ev_v: np.ndarray,
+                 sf: np.ndarray, noise: np.ndarray, law: np.ndarray, q: np.ndarray, cycle_s: float,
+                 vcu_period: int, plant_rows: np.ndarray, ctrl_rows: np.ndarray) -> tuple[int, int]:
     """Run every cycle of ``t`` in place (``x`` the plant state, rows the records); (cycles done, status)."""
     n = t.shape[0]
     cs = np.zeros(3)
@@ -110,6 +111,7 @@ def run_lockstep(p: np.ndarray, x: np.ndarray, t: np.ndarray, ref: np.ndarray, l
     id_cmd = 0.0
     n_ev = ev_k.shape[0]
     i_ev = 0
+    u = np.zeros(NU)
     for k in range(n):
         if k % vcu_period == 0:  # VCU_SpeedRequest
             speed_ref_c, ok = quantise(ref[k], q, Q_REQ_SPEED)
@@ -138,25 +140,40 @@ def run_lockstep(p: np.ndarray, x: np.ndarray, t: np.ndarray, ref: np.ndarray, l
         if not (ok1 and ok2):
             return k, OUT_OF_RANGE + (Q_CMD_IQ if not ok1 else Q_CMD_ID)
         while i_ev < n_ev and ev_k[i_ev] == k:  # the plant node's parameter event of cycle k
-            for j, slot in enumerate((P_J, P_RS, P_FLUX, P_VMAX)):
-                if not math.isnan(ev_v[i_ev, j]):
-                    p[slot] = ev_v[i_ev, j]
+            parameter_event(machine, drive, ev_v[i_ev])
             i_ev += 1
-        advance(p, x, plant_rows, k, t[k], ref[k], load[k], grade[k], iq_cmd, id_cmd, wheel)
+        u[U_TORQUE] = load[k]
+        u[U_GRADE] = grade[k]
+        advance(machine, drive, load_rec, x, u, plant_rows, k, t[k], ref[k], grade[k], iq_cmd, id_cmd)
         iq_cmd = cmd_iq
         id_cmd = cmd_id
     return n, OK
 
 
 @njit(cache=True)
-def advance(p: np.ndarray, x: np.ndarray, rows: np.ndarray, k: int, t: float, ref: float, load: float,
-            grade: float, iq_cmd: float, id_cmd: float, wheel: np.ndarray) -> None:
+def parameter_event(machine: np.ndarray, drive: np.ndarray, v: np.ndarray) -> None:
+    """Plant.set_params: J, Rs, flux of the true machine and the DC link's v_max (NaN: unchanged)."""
+    m = machine[0]
+    if not math.isnan(v[0]):
+        m.j = v[0]
+    if not math.isnan(v[1]):
+        m.rs = v[1]
+    if not math.isnan(v[2]):
+        m.flux = v[2]
+    if not math.isnan(v[3]):
+        drive[0].vmax = v[3]
+
+
+@njit(cache=True)
+def advance(machine: np.ndarray, drive: np.ndarray, load_rec: np.ndarray, x: np.ndarray, u: np.ndarray,
+            rows: np.ndarray, k: int, t: float, ref: float, grade: float, iq_cmd: float, id_cmd: float) -> None:
     """PlantNode.advance with the inverter running: record the state at t_k, step the physics over cycle k.
-    ``wheel`` = (wheel radius [m], gear ratio) for the vehicle speed."""
+    The vehicle-speed column holds the shaft speed [rad/s] after the step; the caller converts it with the
+    load model's own function."""
     speed = x[X_W] * RPM_PER_RAD_S
     iq = x[X_IQ]
     i_d = x[X_ID]
-    run_cycle(x, p, iq_cmd, id_cmd, True, load, grade)
+    run_cycle(x, machine, drive, load_rec, iq_cmd, id_cmd, True, u)
     tl = x[X_TL]
     r = rows[k]
     r[0] = t
@@ -168,23 +185,23 @@ def advance(p: np.ndarray, x: np.ndarray, rows: np.ndarray, k: int, t: float, re
     r[6] = id_cmd
     r[7] = x[X_TE]
     r[8] = tl
-    r[9] = tl + p[P_B] * x[X_W]
-    r[10] = x[X_W] * wheel[0] / wheel[1] * 3.6
+    r[9] = tl + machine[0].b * x[X_W]
+    r[10] = x[X_W]
     r[11] = grade
     r[12] = 1.0  # InverterState.RUN
     r[13] = x[X_VLIM]
 
 
 @njit(cache=True, parallel=True)
-def run_batch(p: np.ndarray, x: np.ndarray, t: np.ndarray, ref: np.ndarray, load: np.ndarray,
-              grade: np.ndarray, ev_k: np.ndarray, ev_v: np.ndarray, n_ev: np.ndarray, sf: np.ndarray,
-              n_sf: np.ndarray, noise: np.ndarray, law: np.ndarray, q: np.ndarray, cycle_s: float,
-              vcu_period: int, wheel: np.ndarray, plant_rows: np.ndarray, ctrl_rows: np.ndarray,
+def run_batch(machine: np.ndarray, drive: np.ndarray, load_rec: np.ndarray, x: np.ndarray, t: np.ndarray,
+              ref: np.ndarray, load: np.ndarray, grade: np.ndarray, ev_k: np.ndarray, ev_v: np.ndarray,
+              n_ev: np.ndarray, sf: np.ndarray, n_sf: np.ndarray, noise: np.ndarray, law: np.ndarray,
+              q: np.ndarray, cycle_s: float, vcu_period: int, plant_rows: np.ndarray, ctrl_rows: np.ndarray,
               status: np.ndarray) -> None:
     """:func:`run_lockstep` for every member (first axis) in parallel; ``status[i]`` = (cycles, code)."""
-    for i in prange(p.shape[0]):
-        done, code = run_lockstep(p[i], x[i], t, ref[i], load[i], grade[i], ev_k[i, : n_ev[i]],
-                                  ev_v[i, : n_ev[i]], sf[i, : n_sf[i]], noise[i], law[i], q, cycle_s,
-                                  vcu_period, wheel[i], plant_rows[i], ctrl_rows[i])
+    for i in prange(x.shape[0]):
+        done, code = run_lockstep(machine[i], drive[i], load_rec[i], x[i], t, ref[i], load[i], grade[i],
+                                  ev_k[i, : n_ev[i]], ev_v[i, : n_ev[i]], sf[i, : n_sf[i]], noise[i], law[i], q,
+                                  cycle_s, vcu_period, plant_rows[i], ctrl_rows[i])
         status[i, 0] = done
         status[i, 1] = code

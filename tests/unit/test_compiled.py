@@ -28,7 +28,7 @@ def plant() -> PlantConfig:
 
 
 def nodes(scenario, controller, gains, plant_cfg, quantisers):
-    return simulate(scenario, controller, gains, plant_cfg, quantisers=quantisers)
+    return simulate(scenario, controller, gains, plant_cfg, quantisers=quantisers, nodes=True)
 
 
 def assert_identical(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> None:
@@ -57,7 +57,7 @@ def test_simulate_dispatches_to_the_compiled_path(plant, monkeypatch):
     import hil.compiled
 
     real = hil.compiled.simulate_compiled
-    monkeypatch.setattr(hil.compiled, "simulate_compiled", lambda *a: calls.append(a) or real(*a))
+    monkeypatch.setattr(hil.compiled, "simulate_compiled", lambda *a, **k: calls.append(a) or real(*a, **k))
     out = simulate(scenario, "smc-smdo", gains, plant)
     assert len(calls) == 1 and len(out["t"]) == 2000
 
