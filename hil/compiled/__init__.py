@@ -6,8 +6,8 @@ signals bit for bit (tests/unit/test_compiled.py). :func:`simulate_batch` runs N
 scenario in one call, in parallel over the runs (numba ``prange``); each member equals its single run.
 
 Where the kernel does not apply (bus faults, which the Python nodes inject; a controller kind it does not
-know; a non-linear loop signal in the DBC; a value outside a signal's DBC range, which the node path
-reports as an error) these return None / fall back, and the caller runs the Python nodes.
+know; a non-linear loop signal in the DBC; a value outside a signal's DBC range, which the nodes' transmit
+path clamps) these return None, and the caller runs the Python nodes.
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ def _signals(plant_rows: np.ndarray, ctrl_rows: np.ndarray, inp: LockstepInputs)
 
 def run_checked(inp: LockstepInputs) -> dict[str, np.ndarray]:
     """Run prepared inputs; DbcError naming the signal and the time if a frame value left its DBC range
-    (the node path raises there too, with the value)."""
+    (the nodes clamp it to the range; the kernel does not model that and stops)."""
     n = len(inp.t)
     plant_rows = np.zeros((n, N_PLANT_FIELDS))
     ctrl_rows = np.zeros((n, N_CTRL_FIELDS))
@@ -61,7 +61,7 @@ def out_of_range_text(status: int, t_s: float) -> str:
 
 
 def run_inputs(inp: LockstepInputs) -> dict[str, np.ndarray] | None:
-    """Run prepared inputs; None if a frame value left its DBC range (the node path names the error)."""
+    """Run prepared inputs; None if a frame value left its DBC range (see :func:`run_checked`)."""
     try:
         return run_checked(inp)
     except DbcError:

@@ -1,6 +1,7 @@
 """The compiled loop's flat inputs, built from the same objects the Python nodes are built from: a
-:class:`~hil.node.plant.PlantNode` (plant parameters, schedule, VCU period, sensor faults and their noise
-generator), the controller from :func:`hil.control.make_controller`, and the DBC's quantisers.
+:class:`~hil.node.plant_model.PlantModel` (plant parameter groups, schedule, sensor faults and their noise
+generator), the controller from :func:`hil.control.make_controller`, and the DBC (quantisers, the speed
+request's period).
 """
 
 from __future__ import annotations
@@ -21,7 +22,8 @@ from hil.config import BUS_FAULTS, GainSet, PlantConfig, Scenario
 from hil.control import make_controller, nominal_model
 from hil.control.pi import PiController
 from hil.control.smc import SmcController
-from hil.node.plant import PlantNode
+from hil.node.plant import PLANT_MESSAGES
+from hil.node.plant_model import PlantModel
 from hil.plant.system import drive_record
 
 #: (message, signal) of each quantiser row of the loop
@@ -34,27 +36,30 @@ QUANTISED = {Q_FB_SPEED: ("INV_Feedback", "Fb_Speed"), Q_FB_IQ: ("INV_Feedback",
 FIRMWARE_FIELDS = ("kpd", "kid", "kpq", "kiq", "ld0", "lq0", "flux0", "pp0", "rs0", "decouple")
 SENSOR_KINDS = {"speed-offset": SF_OFFSET, "speed-noise": SF_NOISE, "speed-stuck": SF_STUCK}
 
-_quantiser_cache: dict[tuple[str, int, int], np.ndarray | None] = {}
+_dbc_cache: dict[tuple[str, int, int], tuple[np.ndarray, int] | None] = {}
 
 
-def quantiser_terms(dbc: Path | None = None) -> np.ndarray | None:
-    """The loop's quantiser rows from the DBC (cached per file path, size and mtime); None if a signal is
-    not linear (the compiled loop then does not apply)."""
+def dbc_facts(dbc: Path | None = None) -> tuple[np.ndarray, int] | None:
+    """The loop's quantiser rows and VCU_SpeedRequest's period in cycles of ``cycle_hz``-free form (its
+    GenMsgCycleTime [s]) from the DBC, cached per file path, size and mtime; None if a loop signal is not
+    linear or the speed request is not sent in phase 0 (the compiled loop then does not apply)."""
     dbc = dbc_path(dbc)
     st = dbc.stat()
     key = (str(dbc), st.st_size, st.st_mtime_ns)
-    if key not in _quantiser_cache:
+    if key not in _dbc_cache:
         codec = Codec(dbc)
         q = np.zeros((NQ, 4))
+        facts: tuple[np.ndarray, int] | None = (q, codec.cycle_time_s("VCU_SpeedRequest"))
         for row, (msg, sig) in QUANTISED.items():
             terms = codec.quantiser(msg).linear_terms(sig)
             if terms is None:
-                _quantiser_cache[key] = None
+                facts = None
                 break
             q[row] = terms
-        else:
-            _quantiser_cache[key] = q
-    return _quantiser_cache[key]
+        if PLANT_MESSAGES.get("VCU_SpeedRequest") != 0:
+            facts = None
+        _dbc_cache[key] = facts
+    return _dbc_cache[key]
 
 
 @dataclass
@@ -125,10 +130,11 @@ def plant_inputs(scenario: Scenario, plant_cfg: PlantConfig, nominal_cfg: PlantC
                  dbc: Path | None = None) -> LockstepInputs | None:
     """Everything but the controller (``law`` empty); None where the compiled loop does not apply.
     ``dbc``: the DBC whose quantisation the frames get (default :func:`hil.canbus.codec.dbc_path`)."""
-    q = quantiser_terms(dbc)
-    if q is None or has_bus_faults(scenario):
+    facts = dbc_facts(dbc)
+    if facts is None or has_bus_faults(scenario):
         return None
-    node = PlantNode(plant_cfg, scenario)
+    q, vcu_period_s = facts
+    node = PlantModel(plant_cfg, scenario)
     plant = node.plant
     drive = plant.drive.copy()
     if nominal_cfg is not None:
@@ -155,5 +161,5 @@ def plant_inputs(scenario: Scenario, plant_cfg: PlantConfig, nominal_cfg: PlantC
                           t=np.asarray(sched.t, dtype=float), ref=np.array(sched.speed_ref_rpm),
                           load=np.array(sched.load_torque_nm), grade=np.array(sched.grade_pct), ev_k=ev_k,
                           ev_v=ev_v, sf=sf, noise=noise, law=np.zeros(0), q=q, cycle_s=sched.cycle_s,
-                          vcu_period=node.vcu_period,
+                          vcu_period=round(vcu_period_s / sched.cycle_s),
                           vehicle_speed=(lambda w: to_kmh(plant_cfg, w)) if to_kmh is not None else np.zeros_like)

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hil.app.sim import Quantisers, simulate
+from hil.app.sim import Quantisers, simulate, simulate_nodes
 from hil.compiled import BatchMember, simulate_batch, simulate_compiled
 from hil.config import PlantConfig, Scenario, gain_set, load_plant_config, load_scenario, scenario_names
 from hil.control import CONTROLLERS
@@ -28,7 +28,7 @@ def plant() -> PlantConfig:
 
 
 def nodes(scenario, controller, gains, plant_cfg, quantisers):
-    return simulate(scenario, controller, gains, plant_cfg, quantisers=quantisers, nodes=True)
+    return simulate_nodes(scenario, controller, gains, plant_cfg, codec=quantisers.codec)[0]
 
 
 def assert_identical(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> None:
@@ -101,14 +101,14 @@ def test_bus_faults_stay_on_the_nodes(plant):
     assert simulate_compiled(scenario, "pi", gain_set("fair")[1], plant) is None
 
 
-def test_out_of_dbc_range_falls_back_to_the_nodes_error(plant):
-    # 500 A of current limit: the command leaves its DBC range; the node path raises, so must simulate
+def test_out_of_dbc_range_falls_back_to_the_nodes(plant, quantisers):
+    # 500 A of current limit: the command leaves its DBC range, which the nodes' transmit path clamps; the
+    # compiled loop stops there and simulate runs the nodes instead
     big = PlantConfig.model_validate({**plant.model_dump(), "inverter": {"i_max_a": 500.0}})
     scenario = _scenario()
     gains = gain_set("paper")[1]
     assert simulate_compiled(scenario, "smc-sign", gains, big) is None
-    with pytest.raises(DbcError, match="CurrentCmd_IqRef .* outside its range"):
-        simulate(scenario, "smc-sign", gains, big)
+    assert_identical(simulate(scenario, "smc-sign", gains, big), nodes(scenario, "smc-sign", gains, big, quantisers))
 
 
 def test_nominal_plant_keeps_the_controller_and_firmware_tuned(plant, quantisers):
