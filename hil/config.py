@@ -14,7 +14,8 @@ from pathlib import Path
 from typing import Any, Literal, TypeVar
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_serializer, model_validator
+from pydantic_core import PydanticCustomError
 
 from hil.errors import ConfigError
 
@@ -27,8 +28,21 @@ DEFAULT_GAINS_CONFIG = CONFIG_DIR / "controllers.yaml"
 M = TypeVar("M", bound=BaseModel)
 
 
-class _Frozen(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
+#: the CAN cycle the DBC's fast frames run at (GenMsgCycleTime 1 ms): every schedule is built on it
+CAN_CYCLE_HZ = 1000.0
+#: the fastest physics substep the numba kernel is meant for (a 2 GHz substep would simulate for days)
+MAX_SUBSTEP_HZ = 1_000_000.0
+
+
+class StrictModel(BaseModel):
+    """The base of every configuration model: immutable, no unknown keys, and no ``.inf``/``.nan`` anywhere
+    (pydantic's own ``allow_inf_nan`` switch: a physical quantity, gain or duration is a finite number).
+    Models elsewhere (controller gains next to their controllers) derive from this too."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+
+_Frozen = StrictModel
 
 
 # --------------------------------------------------------------------------------------------- plant
@@ -59,6 +73,9 @@ class InverterParams(_Frozen):
     vdc_v: float = Field(750.0, gt=0)
     i_max_a: float = Field(250.0, gt=0)
     pwm_hz: float = Field(10000.0, gt=0)
+    # torque mode: MTPA + field-weakening references from the measured speed and DC link (README "Envelope")
+    field_weakening: bool = True
+    voltage_margin: float = Field(0.01, ge=0, lt=0.5)  # share of Vdc/sqrt(3) kept for current transients
 
     @property
     def v_max(self) -> float:
@@ -67,17 +84,20 @@ class InverterParams(_Frozen):
 
 
 class CurrentLoopParams(_Frozen):
-    rate_hz: float = Field(10000.0, gt=0)
+    rate_hz: float = Field(10000.0, gt=0, le=MAX_SUBSTEP_HZ)
     bandwidth_hz: float = Field(500.0, gt=0)
     decoupling: bool = True
 
 
 class SimulationParams(_Frozen):
-    substep_hz: float = Field(20000.0, gt=0)
-    cycle_hz: float = Field(1000.0, gt=0)
+    substep_hz: float = Field(20000.0, gt=0, le=MAX_SUBSTEP_HZ)
+    cycle_hz: float = Field(CAN_CYCLE_HZ, gt=0)
 
     @model_validator(mode="after")
     def _integer_ratio(self) -> SimulationParams:
+        if self.cycle_hz != CAN_CYCLE_HZ:
+            raise ValueError(f"cycle_hz must be {CAN_CYCLE_HZ:g}: the DBC's fast frames (INV_Feedback, "
+                             f"MCU_CurrentCmd) run every {1e3 / CAN_CYCLE_HZ:g} ms and every schedule is built on it")
         ratio = self.substep_hz / self.cycle_hz
         if abs(ratio - round(ratio)) > 1e-9:
             raise ValueError("substep_hz must be an integer multiple of cycle_hz")
@@ -124,34 +144,59 @@ class PlantConfig(_Frozen):
 
 
 # ---------------------------------------------------------------------------------------- controllers
-class PiGains(_Frozen):
-    kp: float = Field(gt=0)  # A per rad/s
-    ki: float = Field(ge=0)  # A per rad
-
-
-class SmcGains(_Frozen):
-    """Integral sliding surface s = e + c*int(e); iq* = (c*e + k1*s)/a0 + k3*sw(s/phi) [+ d_hat/a0]."""
-
-    c: float = Field(ge=0)  # 1/s, integral weight of the surface
-    k1: float = Field(ge=0)  # 1/s, proportional reaching law
-    k3: float = Field(ge=0)  # A, switching gain
-    phi: float = Field(gt=0)  # rad/s, boundary layer (smc-sat, smc-smdo)
-
-
-class ObserverGains(_Frozen):
-    """SMDO: l1 = 2*wo*phi0, l2 = wo^2*phi0 (see README)."""
-
-    omega_o: float = Field(gt=0)  # rad/s, observer bandwidth
-    phi0: float = Field(gt=0)  # rad/s, observer boundary layer
-
-
 class GainSet(_Frozen):
+    """One named gain set: a ``description`` and one group per controller, keyed by its registered name
+    (``pi: {kp: .., ki: ..}``), each validated by that controller's own gain model
+    (:attr:`hil.control.registry.ControllerSpec.gains`). A set need not name every controller; using one
+    it does not name is an error then (:meth:`of`)."""
+
     description: str = ""
-    pi: PiGains
-    smc_sign: SmcGains = Field(alias="smc-sign")
-    smc_sat: SmcGains = Field(alias="smc-sat")
-    smc_smdo: SmcGains = Field(alias="smc-smdo")
-    observer: ObserverGains
+    groups: dict[str, Any] = Field(default_factory=dict)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _groups_by_controller(cls, data: Any) -> Any:
+        if not isinstance(data, dict) or "groups" in data:
+            return data
+        from hil.control import registry
+
+        groups = {}
+        for name, raw in data.items():
+            if name == "description":
+                continue
+            if name not in registry.names():
+                raise PydanticCustomError("unknown_controller", "{name}: unknown controller (known: {known})",
+                                          {"name": name, "known": ", ".join(registry.names())})
+            try:
+                groups[name] = registry.get(name).gains.model_validate(raw)
+            except ValidationError as exc:
+                first = exc.errors()[0]
+                loc = ".".join(str(p) for p in (name, *first["loc"]))
+                got = "" if isinstance(first.get("input"), (dict, list)) else f" (got {first.get('input')!r})"
+                raise PydanticCustomError("gains", "{loc}: {msg}{got}",
+                                          {"loc": loc, "msg": first["msg"], "got": got}) from None
+        return {"description": data.get("description", ""), "groups": groups}
+
+    @model_serializer(mode="plain")
+    def _flat(self) -> dict[str, Any]:
+        """The YAML layout back (``description`` and one mapping per controller)."""
+        return {"description": self.description, **{k: v.model_dump() for k, v in self.groups.items()}}
+
+    def of(self, controller: str) -> Any:
+        """The validated gain group of ``controller``; a ConfigError if this set has none."""
+        try:
+            return self.groups[controller]
+        except KeyError:
+            raise ConfigError(f"the gain set has no gains for controller {controller!r} "
+                              f"(it has: {', '.join(self.groups) or 'none'})") from None
+
+    def replaced(self, **groups: Any) -> GainSet:
+        """A copy with the groups of the given controllers (names with ``_`` for ``-``) replaced by new
+        values (mappings or gain models), validated."""
+        data = self.model_dump()
+        for key, value in groups.items():
+            data[key.replace("_", "-")] = value.model_dump() if isinstance(value, BaseModel) else value
+        return GainSet.model_validate(data)
 
 
 class GainsFile(_Frozen):
@@ -214,7 +259,7 @@ class FaultEvent(_Frozen):
     t: float = Field(ge=0)
     kind: Literal["drop", "delay", "corrupt-crc", "corrupt-payload", "repeat-counter", "skip-counter",
                   "silence", "speed-offset", "speed-noise", "speed-stuck"]
-    duration_s: float = Field(gt=0, le=3600)
+    duration_s: float = Field(ge=1.0 / CAN_CYCLE_HZ, le=3600)  # at least one CAN cycle
     node: Literal["plant", "ctrl"] = "plant"
     message: str | None = None
     value: float | None = None  # drop: probability (default 1); delay: ms; offset/noise: rpm
@@ -235,10 +280,12 @@ class FaultEvent(_Frozen):
 class Scenario(_Frozen):
     name: str
     description: str = ""
-    duration_s: float = Field(gt=0, le=3600)
+    duration_s: float = Field(ge=1.0 / CAN_CYCLE_HZ, le=3600)  # at least one CAN cycle
     load: str = "bench"  # a registered load model (hil.plant.loads): bench, vehicle, ...
     load_params: dict[str, float] = {}  # overrides of the load model's parameter group, by field name
-    speed_ref: tuple[SpeedPoint, ...] = Field(min_length=1)
+    speed_ref: tuple[SpeedPoint, ...] = ()
+    cycle: str | None = None  # a drive cycle (config/cycles/NAME.csv, or wltc): the VCU requests its speed
+    cycle_preview_s: float = Field(0.0, ge=0, le=2)  # the driver robot looks this far ahead
     load_torque: tuple[LoadPoint, ...] = ()
     grade: tuple[GradePoint, ...] = ()
     params: tuple[ParamEvent, ...] = ()
@@ -255,6 +302,11 @@ class Scenario(_Frozen):
             if times and times[-1] > self.duration_s:
                 raise ValueError(f"{key}: event at t={times[-1]} s is after duration_s={self.duration_s}")
         from hil.plant.loads import load_names  # the registry lives with the physics
+
+        if not self.speed_ref and self.cycle is None:
+            raise ValueError("speed_ref: a scenario needs speed references or a cycle")
+        if self.cycle is not None and (self.speed_ref or self.load != "vehicle"):
+            raise ValueError("cycle: a drive cycle replaces speed_ref and needs load: vehicle")
 
         if self.load not in load_names():
             raise ValueError(f"load: unknown load model {self.load!r} (known: {', '.join(load_names())})")
@@ -308,10 +360,15 @@ def read_yaml(path: Path) -> Any:
         text = Path(path).read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ConfigError(f"{_display(Path(path))}: no such file") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{_display(Path(path))}: not UTF-8 text (byte {exc.start}: "
+                          f"{exc.object[exc.start:exc.start + 1]!r}); save it as UTF-8") from None
     except OSError as exc:
         raise ConfigError(f"{_display(Path(path))}: cannot read: {exc.strerror}") from None
     try:
         return _copy_yaml(_parse_yaml(text))
+    except RecursionError:
+        raise ConfigError(f"{_display(Path(path))}: invalid YAML: nested too deeply") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" line {mark.line + 1}" if mark is not None else ""
@@ -328,10 +385,16 @@ def load_yaml_model(path: Path, model: type[M], *, overrides: dict[str, Any] | N
         raise ConfigError(f"{_display(Path(path))}: expected a mapping at the top level, got {type(data).__name__}")
     if overrides:
         data = {**data, **overrides}
+    return _validate(Path(path), model, data)
+
+
+def _validate(path: Path, model: type[M], data: Any) -> M:
     try:
         return model.model_validate(data)
     except ValidationError as exc:
-        raise ConfigError(_format_validation_error(Path(path), exc)) from None
+        raise ConfigError(_format_validation_error(path, exc)) from None
+    except RecursionError:
+        raise ConfigError(f"{_display(path)}: nested too deeply") from None
 
 
 def load_plant_config(path: Path | None = None) -> PlantConfig:
@@ -369,7 +432,32 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     data = read_yaml(path)
     if isinstance(data, dict):
         data.setdefault("name", path.stem)
-    try:
-        return Scenario.model_validate(data)
-    except ValidationError as exc:
-        raise ConfigError(_format_validation_error(path, exc)) from None
+    scenario = _validate(path, Scenario, data)
+    _check_fault_messages(path, scenario)
+    return scenario
+
+
+#: the DBC nodes whose frames each rig process sends (the plant also plays the rest-of-bus VCU)
+NODE_SENDERS = {"plant": ("PLANT", "VCU"), "ctrl": ("CTRL",)}
+
+
+def _check_fault_messages(path: Path, scenario: Scenario) -> None:
+    """A fault on ``message`` must name a frame its ``node`` sends (per the DBC), else it would never act."""
+    targeted = [(i, f) for i, f in enumerate(scenario.faults) if f.message is not None]
+    if not targeted:
+        return
+    import cantools
+
+    db = cantools.database.load_file(str(REPO_ROOT / "dbc" / "hil_ev.dbc"))
+    senders = {m.name: set(m.senders) for m in db.messages}
+    for i, fault in targeted:
+        where = f"{_display(path)}: faults.{i}.message"
+        if fault.kind in SENSOR_FAULTS:
+            raise ConfigError(f"{where}: {fault.kind} is a sensor fault; message is only for bus faults")
+        if fault.message not in senders:
+            raise ConfigError(f"{where}: {fault.message!r} is not a message of the DBC "
+                              f"(known: {', '.join(sorted(senders))})")
+        own = sorted(n for n, s in senders.items() if s & set(NODE_SENDERS[fault.node]))
+        if fault.message not in own:
+            raise ConfigError(f"{where}: {fault.node} does not send {fault.message} "
+                              f"(it sends: {', '.join(own)})")

@@ -5,21 +5,22 @@ comparison report (paper-style vs fair tuning). Writes ``OUT/report.md`` and ``O
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from hil.record.outputs import atomic_json
 from hil.config import gain_set, load_plant_config, load_scenario, scenario_names
-from hil.control import CONTROLLERS, has_observer
+from hil.control import controller_names, has_observer
 from hil.analysis.metrics import METRIC_KEYS, compute_metrics
 from hil.app.runner import RunOptions, choose_bus, run
 from hil.app.sim import simulate
 
 SHORT = {"rise_time_s": "rise s", "overshoot_pct": "overshoot %", "steady_state_error_rpm": "sse rpm",
          "speed_drop_rpm": "drop rpm", "recovery_time_s": "recovery s", "iq_ripple_a": "iq ripple A",
-         "estimation_delay_s": "est. delay s", "estimation_error_nm": "est. error N·m"}
+         "estimation_delay_s": "est. delay s", "estimation_error_nm": "est. error N·m",
+         "settling_time_s": "settling s", "recovery_time_1rpm_s": "recovery ±1 rpm s"}
 
 
 def _fmt(x: float | None) -> str:
@@ -35,6 +36,8 @@ def _run_until_valid(opts: RunOptions, progress: Callable[[str], None]) -> dict[
     attempts: list[dict[str, Any]] = []
     for attempt in range(1, MAX_ATTEMPTS + 1):
         res = run(opts)
+        if res["interrupted"]:  # that run's outputs are written; the rest of the job is not wanted
+            raise KeyboardInterrupt
         attempts.append({"attempt": attempt, **res["verdict"]})
         if res["verdict"]["valid"]:
             break
@@ -44,9 +47,10 @@ def _run_until_valid(opts: RunOptions, progress: Callable[[str], None]) -> dict[
     return res
 
 
-def run_all(out: Path, *, controllers: Sequence[str] = CONTROLLERS, bus: str = "auto", lockstep: bool = False,
+def run_all(out: Path, *, controllers: Sequence[str] | None = None, bus: str = "auto", lockstep: bool = False,
             rt: bool = True, offline_report: bool = True,
             progress: Callable[[str], None] = lambda _s: None) -> Path:
+    controllers = tuple(controllers) if controllers is not None else controller_names()
     out.mkdir(parents=True, exist_ok=True)
     bus = choose_bus(bus)
     scenarios = [s for s in scenario_names() if s.startswith("paper-")]
@@ -65,7 +69,7 @@ def run_all(out: Path, *, controllers: Sequence[str] = CONTROLLERS, bus: str = "
             res["sim_metrics"] = res.get("twin_metrics") or compute_metrics(
                 simulate(scenario, ctrl, gains, plant_cfg), scenario, has_observer=has_observer(ctrl))
             results.append(res)
-    (out / "results.json").write_text(json.dumps(results, indent=2))
+    atomic_json(out / "results.json", results)
     report = out / "report.md"
     report.write_text(_markdown(results, bus, lockstep, gains_name, time.monotonic() - t0))
     if offline_report:
@@ -104,7 +108,7 @@ def _markdown(results: list[dict[str, Any]], bus: str, lockstep: bool, gains: st
         by_scenario.setdefault(r["scenario"], []).append(r)
     for name, rows in by_scenario.items():
         used = [k for k in METRIC_KEYS if any(r["metrics"].get(k) is not None for r in rows)]
-        lines += [f"## {name}", "", "| controller | " + " | ".join(SHORT[k] for k in used) + " |",
+        lines += [f"## {name}", "", "| controller | " + " | ".join(SHORT.get(k, k) for k in used) + " |",
                   "|---|" + "---|" * len(used)]
         for r in rows:
             cells = [f"**{_fmt(r['metrics'][k])}** / {_fmt(r['sim_metrics'][k])}" for k in used]

@@ -22,7 +22,7 @@ import cantools
 
 from hil.canbus.busload import FD_LENGTHS, BusProfile, worst_case_load
 from hil.canbus.e2e import COUNTER_MODULO, E2EChecker, E2EState, crc8
-from hil.canbus.message import IDENTITY, LINEAR, MessageInfo
+from hil.canbus.message import IDENTITY, LINEAR, MessageInfo, scaled
 from hil.errors import DbcError
 
 __all__ = ["DEFAULT_DBC", "FD_DBC", "FD_ENV", "REQUIRED", "Codec", "Encoder", "Quantiser", "Decoded", "RxTracker",
@@ -200,12 +200,7 @@ class Quantiser:
         """Quantise ``values`` exactly as the bus would (see the class docstring)."""
         out: dict[str, Any] = {}
         for raw, (name, kind, scale, offset, conv) in zip(self.info.raws(values), self._plan):
-            if kind == LINEAR:
-                out[name] = raw * scale + offset
-            elif kind == IDENTITY:
-                out[name] = raw
-            else:
-                out[name] = conv.raw_to_scaled(raw, False)
+            out[name] = scaled(raw, kind, scale, offset, conv)
         return out
 
 
@@ -368,16 +363,15 @@ class Codec:
         For producers whose quantities may exceed a frame's range (timing, counts, estimates). NaN and
         unknown keys pass through unchanged (encode then rejects them).
         """
-        info = self._info(msg_name)
         out = dict(values)
-        for k, v in values.items():
-            s = info.sig_by_name.get(k)
-            if s is None or isinstance(v, str):
+        for name, lo, hi in self._info(msg_name).bounds:
+            v = out.get(name)
+            if v is None or type(v) is str:
                 continue
-            if s.minimum is not None and v < s.minimum:
-                out[k] = s.minimum
-            elif s.maximum is not None and v > s.maximum:
-                out[k] = s.maximum
+            if v < lo:
+                out[name] = lo
+            elif v > hi:
+                out[name] = hi
         return out
 
 

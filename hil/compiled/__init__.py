@@ -18,7 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.compiled.inputs import QUANTISED, LockstepInputs, build_inputs, has_bus_faults
+from hil.canbus.codec import dbc_path
+from hil.compiled.inputs import QUANTISED, LockstepInputs, build_inputs, dbc_facts, has_bus_faults
 from hil.compiled.loop import N_CTRL_FIELDS, N_PLANT_FIELDS, NL, OK, OUT_OF_RANGE, run_batch, run_lockstep
 from hil.config import GainSet, PlantConfig, Scenario
 from hil.errors import DbcError
@@ -28,7 +29,7 @@ from hil.plant.system import NX
 from hil.record.signals import merge
 
 __all__ = ["BatchMember", "build_inputs", "has_bus_faults", "run_checked", "simulate_batch",
-           "simulate_compiled"]
+           "simulate_compiled", "simulate_or_reason"]
 
 if len(RECORD_FIELDS) != N_PLANT_FIELDS or len(CTRL_RECORD_FIELDS) != N_CTRL_FIELDS:
     raise ImportError("hil.compiled.loop writes a record layout that hil.node no longer has; update it")
@@ -72,8 +73,26 @@ def simulate_compiled(scenario: Scenario, controller: str, gains: GainSet, plant
                       nominal_cfg: PlantConfig | None = None,
                       dbc: Path | None = None) -> dict[str, np.ndarray] | None:
     """The merged signals of one lock-step run, or None where the compiled loop does not apply."""
+    return simulate_or_reason(scenario, controller, gains, plant_cfg, nominal_cfg, dbc)[0]
+
+
+def simulate_or_reason(scenario: Scenario, controller: str, gains: GainSet, plant_cfg: PlantConfig,
+                       nominal_cfg: PlantConfig | None = None,
+                       dbc: Path | None = None) -> tuple[dict[str, np.ndarray] | None, str | None]:
+    """(signals, None) of the compiled run, or (None, why the compiled loop does not apply): the caller
+    runs the Python nodes then and says why."""
+    if has_bus_faults(scenario):
+        return None, "the scenario injects bus faults, which only the Python nodes model"
+    if dbc_facts(dbc) is None:
+        return None, (f"{dbc_path(dbc).name}: a loop signal is not linear or VCU_SpeedRequest is not sent "
+                      "in phase 0")
     inp = build_inputs(scenario, controller, gains, plant_cfg, nominal_cfg, dbc)
-    return None if inp is None else run_inputs(inp)
+    if inp is None:
+        return None, f"controller {controller!r} has no compiled law (a plugin or a subclass)"
+    try:
+        return run_checked(inp), None
+    except DbcError as exc:
+        return None, f"{exc} (the nodes' transmit path clamps it)"
 
 
 @dataclass(frozen=True)

@@ -15,9 +15,10 @@ from pathlib import Path
 import numpy as np
 
 from hil.canbus.codec import Codec, dbc_path
-from hil.compiled.loop import (L_A0, L_C, L_IMAX, L_J0, L_K1, L_K3, L_KI, L_KIND, L_KP, L_L1, L_L2, L_OBS,
-                               L_PHI, L_PHI0, L_SIGN, L_TS, LAW_PI, LAW_SMC, NL, NQ, Q_CMD_ID, Q_CMD_IQ,
-                               Q_FB_ID, Q_FB_IQ, Q_FB_SPEED, Q_REQ_SPEED, SF_NOISE, SF_OFFSET, SF_STUCK)
+from hil.compiled.loop import (L_A0, L_C, L_ENV, L_FLUX, L_IMAX, L_J0, L_K1, L_K3, L_KI, L_KIND, L_KP, L_L1,
+                               L_L2, L_LD, L_LQ, L_OBS, L_PHI, L_PHI0, L_PP, L_RS, L_SIGN, L_TS, L_VENV, LAW_PI,
+                               LAW_SMC, NL, NQ, Q_CMD_ID, Q_CMD_IQ, Q_FB_ID, Q_FB_IQ, Q_FB_SPEED, Q_REQ_SPEED,
+                               SF_NOISE, SF_OFFSET, SF_STUCK)
 from hil.config import BUS_FAULTS, GainSet, PlantConfig, Scenario
 from hil.control import make_controller, nominal_model
 from hil.control.pi import PiController
@@ -82,6 +83,7 @@ class LockstepInputs:
     cycle_s: float
     vcu_period: int
     vehicle_speed: Callable[[np.ndarray], np.ndarray]
+    load_name: str = "bench"  # the scenario's load model (the controller's nominal inertia includes it)
 
 
 def has_bus_faults(scenario: Scenario) -> bool:
@@ -95,6 +97,11 @@ def controller_law(controller: object) -> np.ndarray | None:
     if m is None:
         return None
     law[L_A0], law[L_TS], law[L_IMAX], law[L_J0] = m.a0, m.ts_s, m.i_max_a, m.inertia_kgm2
+    env = m.machine
+    if env is not None:  # the terms of NominalModel.iq_limits, computed the same way
+        law[L_ENV], law[L_VENV] = 1.0, env.vdc_v / math.sqrt(3.0) * (1.0 - env.voltage_margin)
+        law[L_RS], law[L_LD], law[L_LQ], law[L_FLUX] = env.rs_ohm, env.ld_h, env.lq_h, env.flux_wb
+        law[L_PP] = float(env.pole_pairs)
     if type(controller) is PiController:
         law[L_KIND], law[L_KP], law[L_KI] = LAW_PI, controller.kp, controller.ki
         return law
@@ -122,7 +129,7 @@ def build_inputs(scenario: Scenario, controller: str, gains: GainSet, plant_cfg:
 def with_controller(plant: LockstepInputs, controller: str, gains: GainSet,
                     nominal_cfg: PlantConfig) -> LockstepInputs | None:
     """``plant`` (from :func:`plant_inputs`) with the named controller, tuned to ``nominal_cfg``."""
-    law = controller_law(make_controller(controller, gains, nominal_model(nominal_cfg)))
+    law = controller_law(make_controller(controller, gains, nominal_model(nominal_cfg, plant.load_name)))
     return None if law is None else dataclasses.replace(plant, law=law)
 
 
@@ -162,4 +169,5 @@ def plant_inputs(scenario: Scenario, plant_cfg: PlantConfig, nominal_cfg: PlantC
                           load=np.array(sched.load_torque_nm), grade=np.array(sched.grade_pct), ev_k=ev_k,
                           ev_v=ev_v, sf=sf, noise=noise, law=np.zeros(0), q=q, cycle_s=sched.cycle_s,
                           vcu_period=round(vcu_period_s / sched.cycle_s),
-                          vehicle_speed=(lambda w: to_kmh(plant_cfg, w)) if to_kmh is not None else np.zeros_like)
+                          vehicle_speed=(lambda w: to_kmh(plant_cfg, w)) if to_kmh is not None else np.zeros_like,
+                          load_name=scenario.load)

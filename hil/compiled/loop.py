@@ -28,6 +28,7 @@ from numba import njit, prange
 from hil.control.pi import pi_law
 from hil.control.smc import smc_law
 from hil.control.smdo import smdo_law
+from hil.plant.envelope import iq_limits
 from hil.plant.loads import NU, U_GRADE, U_TORQUE
 from hil.plant.system import RPM_PER_RAD_S, X_ID, X_IQ, X_TE, X_TL, X_VLIM, X_W, run_cycle
 
@@ -36,10 +37,12 @@ RAD_S_PER_RPM = 2.0 * math.pi / 60.0
 # quantiser rows
 Q_FB_SPEED, Q_FB_IQ, Q_FB_ID, Q_CMD_IQ, Q_CMD_ID, Q_REQ_SPEED, NQ = range(7)
 # the controller: kind and its parameters
+#: ... and the nominal machine of its envelope limit (``envelope`` 0: +-i_max alone; ``v_env``: the voltage
+#: radius NominalModel.iq_limits uses, Vdc/sqrt(3) (1 - margin))
 LAW_FIELDS = ("kind", "kp", "ki", "c", "k1", "k3", "phi", "use_sign", "observer", "l1", "l2", "phi0",
-              "a0", "ts", "i_max", "j0")
+              "a0", "ts", "i_max", "j0", "envelope", "v_env", "rs", "ld", "lq", "flux", "pp")
 (L_KIND, L_KP, L_KI, L_C, L_K1, L_K3, L_PHI, L_SIGN, L_OBS, L_L1, L_L2, L_PHI0, L_A0, L_TS, L_IMAX, L_J0,
- NL) = range(17)
+ L_ENV, L_VENV, L_RS, L_LD, L_LQ, L_FLUX, L_PP, NL) = range(24)
 LAW_PI, LAW_SMC = 0, 1
 # sensor faults
 SF_OFFSET, SF_NOISE, SF_STUCK = 0, 1, 2
@@ -80,11 +83,21 @@ def faulty_speed(speed: float, t: float, sf: np.ndarray, noise: np.ndarray, stat
 
 
 @njit(cache=True)
+def law_limits(law: np.ndarray, speed_rpm: float) -> tuple[float, float]:
+    """NominalModel.iq_limits: (lo, hi) of iq* at the measured speed, by the same envelope function."""
+    if law[L_ENV] == 0.0:
+        return -law[L_IMAX], law[L_IMAX]
+    return iq_limits(speed_rpm * RAD_S_PER_RPM, law[L_VENV], law[L_IMAX], law[L_RS], law[L_LD], law[L_LQ],
+                     law[L_FLUX], law[L_PP])
+
+
+@njit(cache=True)
 def control_step(law: np.ndarray, cs: np.ndarray, speed_ref: float, speed: float, iq: float) -> tuple:
     """The controller's step on the quantised feedback; ``cs`` = [integrator or sigma, w_hat, d_hat].
     Returns (iq*, d_hat [N*m], s)."""
+    lo, hi = law_limits(law, speed)
     if int(law[L_KIND]) == LAW_PI:
-        iq_ref, cs[0] = pi_law(law[L_KP], law[L_KI], law[L_TS], law[L_IMAX], cs[0], speed_ref, speed)
+        iq_ref, cs[0] = pi_law(law[L_KP], law[L_KI], law[L_TS], lo, hi, cs[0], speed_ref, speed)
         return iq_ref, 0.0, 0.0
     observer = law[L_OBS] != 0.0
     d_hat = 0.0
@@ -93,7 +106,7 @@ def control_step(law: np.ndarray, cs: np.ndarray, speed_ref: float, speed: float
                                 speed * RAD_S_PER_RPM, iq)
         d_hat = cs[2]
     iq_ref, s, cs[0] = smc_law(law[L_C], law[L_K1], law[L_K3], law[L_PHI], law[L_SIGN] != 0.0, law[L_A0],
-                               law[L_TS], law[L_IMAX], cs[0], speed_ref, speed, observer, d_hat)
+                               law[L_TS], lo, hi, cs[0], speed_ref, speed, observer, d_hat)
     return iq_ref, law[L_J0] * d_hat, s
 
 

@@ -5,7 +5,7 @@
 - kernel receive timestamps (SO_TIMESTAMP): ``msg.timestamp`` is when the kernel queued the frame, not
   when Python read it;
 - kernel-side ID filters (python-can ``can_filters`` = CAN_RAW filters), and own-ID frames of a second sender;
-- a full transmit queue: ENOBUFS, which hil's Transmitter counts and reports instead of raising;
+- a full transmit queue: ENOBUFS, which hil's daemon send path counts and reports instead of raising;
 - CAN FD on vcan0 (MTU 72): python-can FD frames, hil's CAN FD profile, and classical sockets that never see them;
 - the one-line error (exit 2) when the interface is missing or down.
 """
@@ -94,9 +94,9 @@ def test_kernel_side_id_filters_and_foreign_own_id_frames():
 def test_a_flood_into_a_full_transmit_queue_is_counted_as_enobufs_never_raised(scratch_vcan):
     """A transmit queue of txqueuelen 10 frames (CAN's default length) in front of a bus that does not drain
     for 2 s (netem: delay 2 s, limit = txqueuelen; on real CAN: no node ACKs, or a bus too slow for the
-    load): the kernel answers the rest of a flood with ENOBUFS; Transmitter.send counts each, never raises."""
+    load): the kernel answers the rest of a flood with ENOBUFS; hil's send counts each, never raises."""
     from hil.canbus.codec import Codec
-    from hil.daemon.common import Transmitter, TxCounter
+    from hil.daemon.common import TxCounter, send
 
     dev = scratch_vcan("vcanflood")
     ip("link", "set", dev, "txqueuelen", "10")
@@ -105,18 +105,20 @@ def test_a_flood_into_a_full_transmit_queue_is_counted_as_enobufs_never_raised(s
     tc = os.popen(f"tc qdisc replace dev {dev} root netem delay 2s limit {qlen} 2>&1").read()
     assert "netem" in os.popen(f"tc qdisc show dev {dev}").read(), tc
     codec = Codec()
-    tx = TxCounter()
+    tx = TxCounter(codec.profile)
     n = 300
     with open_bus(dev) as sender, open_bus(dev) as listener:
-        txr = Transmitter(sender, codec, ("INV_Feedback",), None, tx, None)
-        values = codec.initial_values("INV_Feedback")
-        for k in range(n):
-            txr.send("INV_Feedback", values, k * 1e-3)  # never raises
+        enc, values = codec.encoder("INV_Feedback"), codec.initial_values("INV_Feedback")
+        for _ in range(n):
+            send(sender, enc.encode(values), tx, None)  # the daemons' way out (send_frames): never raises
         assert tx.errors > 0 and tx.frames >= qlen, f"a {n}-frame burst into a {qlen}-frame queue: {tx}"
         assert tx.frames + tx.errors == n
         assert os.strerror(errno.ENOBUFS) in tx.last_error, tx.last_error
-        first = listener.recv(2.0 + WAIT_S)
-        heard = ([first] if first is not None else []) + _drain(listener)
+        # the accepted frames leave the queue 2 s after they went in (late, on a starved guest): wait for each
+        heard: list[can.Message] = []
+        while len(heard) < tx.frames and (m := listener.recv(2.0 + WAIT_S)) is not None:
+            heard.append(m)
+        assert listener.recv(QUIET_S) is None, "more frames arrived than the sender counted as sent"
         assert len(heard) == tx.frames  # every frame the sender counted as sent arrived, the rest did not
         assert all(codec.decode(m).crc_ok for m in heard)
     assert tx.stats(1.0)["tx_errors"] == tx.errors and tx.stats(1.0)["tx_last_error"] == tx.last_error
@@ -161,8 +163,9 @@ def test_the_can_fd_profile_over_vcan0():
     with open_bus(CHANNEL, fd=True) as tx, open_bus(CHANNEL, fd=True) as rx, open_bus(CHANNEL) as classic:
         sent = []
         for name in names:
+            enc = codec.encoder(name)
             for _ in range(3):
-                msg = codec.encoder(name).encode(codec.initial_values(name))
+                msg = enc.encode(codec.initial_values(name))
                 assert msg.is_fd
                 tx.send(msg)
                 sent.append(msg)
