@@ -22,7 +22,7 @@ import cantools
 
 from hil.canbus.busload import FD_LENGTHS, BusProfile, worst_case_load
 from hil.canbus.e2e import COUNTER_MODULO, E2EChecker, E2EState, crc8
-from hil.canbus.message import MessageInfo, scaled
+from hil.canbus.message import IDENTITY, LINEAR, MessageInfo, scaled
 from hil.errors import DbcError
 
 __all__ = ["DEFAULT_DBC", "FD_DBC", "FD_ENV", "REQUIRED", "Codec", "Encoder", "Quantiser", "Decoded", "RxTracker",
@@ -184,6 +184,17 @@ class Quantiser:
     @property
     def name(self) -> str:
         return self.info.name
+
+    def linear_terms(self, signal: str) -> tuple[float, float, float, float] | None:
+        """(scale, offset, lo, hi) of a linear or identity payload signal, for a compiled :meth:`q`:
+        ``raw = round-half-even((v - offset) / scale)``, decoded ``raw * scale + offset``, DbcError unless
+        ``lo <= v <= hi``. None for a signal with any other conversion (choices, float signals)."""
+        for s in self.info.sigs:
+            if s.name == signal:
+                if s.kind not in (LINEAR, IDENTITY):
+                    return None
+                return float(s.scale), float(s.offset), float(s.lo), float(s.hi)
+        raise DbcError(f"{self.info.name}: no payload signal {signal!r}")
 
     def q(self, values: Mapping[str, Any]) -> dict[str, Any]:
         """Quantise ``values`` exactly as the bus would (see the class docstring)."""

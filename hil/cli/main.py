@@ -1,8 +1,9 @@
-"""`hil`: the rig's command line (sim, run, run-all, report, replay, view, fault)."""
+"""`hil`: the rig's command line (sim, sweep, run, run-all, report, replay, view, fault)."""
 
 from __future__ import annotations
 
 import argparse
+import functools
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -14,7 +15,6 @@ from hil.cli.common import (EXIT_INVALID, EXIT_OK, OneLineParser, add_controller
 
 def _cmd_sim(args: argparse.Namespace) -> int:
     from hil.analysis.metrics import compute_metrics
-    from hil.app.sim import reactions, simulate_nodes
     from hil.config import gain_set, load_plant_config, load_scenario
     from hil.control import has_observer
     from hil.record.signals import save
@@ -23,20 +23,20 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     plant_cfg = load_plant_config(Path(args.config) if args.config else None)
     gains_name, gains = gain_set(args.gains, Path(args.gains_file) if args.gains_file else None)
-    from hil.app.sim import default_codec
     from hil.canbus.codec import dbc_path
 
     if args.out:
         check_out_dir(Path(args.out))
-    signals, plant, ctrl = simulate_nodes(scenario, args.controller, gains, plant_cfg,
-                                          codec=default_codec(dbc_path(args.dbc, args.fd)))
-    react = reactions(plant, ctrl)
+    signals, why_nodes, react = _sim_signals(scenario, args.controller, gains, plant_cfg,
+                                             dbc_path(args.dbc, args.fd))
     metrics = compute_metrics(signals, scenario, has_observer=has_observer(args.controller))
     if args.out:
         out = Path(args.out)
         save(out / "signals.npz", signals, scenario=scenario.name, controller=args.controller,
              gains=gains_name)
-    result = {"scenario": scenario.name, "controller": args.controller, "gains": gains_name, "metrics": metrics}
+    result = {"scenario": scenario.name, "controller": args.controller, "gains": gains_name, "metrics": metrics,
+              "sim_path": "compiled" if why_nodes is None else "nodes",
+              **({} if why_nodes is None else {"sim_path_reason": why_nodes})}
     if scenario.cycle is not None:
         from hil.cycles import scenario_cycle_metrics
 
@@ -52,7 +52,8 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     if args.json:
         print_json({**result, **({"reactions": react} if react else {})})
     else:
-        print(f"{scenario.name} / {args.controller} (gains: {gains_name}), in-process lock-step")
+        how = "compiled" if why_nodes is None else f"Python nodes: {why_nodes}"
+        print(f"{scenario.name} / {args.controller} (gains: {gains_name}), in-process lock-step ({how})")
         print(format_metrics(metrics))
         for key, cycles in react.items():
             print(f"  {key.replace('_', ' '):24} {', '.join(map(str, cycles)) or '-'}")
@@ -64,6 +65,20 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         if args.out:
             print(f"signals: {Path(args.out) / 'signals.npz'}")
     return EXIT_OK
+
+
+def _sim_signals(scenario, controller, gains, plant_cfg, dbc):  # noqa: ANN001, ANN202
+    """The run on the compiled path (:mod:`hil.compiled`, bit-identical to the nodes, no protocol reactions in
+    a run it applies to), or on the Python nodes where it does not: (signals, why the nodes ran or None,
+    the nodes' reactions)."""
+    from hil.app.sim import default_codec, reactions, simulate_nodes
+    from hil.compiled import simulate_or_reason
+
+    signals, why = simulate_or_reason(scenario, controller, gains, plant_cfg, dbc=dbc)
+    if signals is not None:
+        return signals, None, {}
+    signals, plant, ctrl = simulate_nodes(scenario, controller, gains, plant_cfg, codec=default_codec(dbc))
+    return signals, why, reactions(plant, ctrl)
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -242,6 +257,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_report)
 
     from hil.cli.replay import add_replay_parser, add_view_parser
+    from hil.cli.sweep import add_sweep_parser
+
+    add_sweep_parser(sub)
 
     add_replay_parser(sub)
     add_view_parser(sub)
@@ -252,6 +270,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=lambda a: _fault_main(a.fault_args))
 
     return parser
+
+
+def _parser() -> argparse.ArgumentParser:
+    """One parser per process and set of registered controllers (building it costs ~1 ms, a third of a
+    compiled `hil sim` run; a plugin loaded later registers more choices, hence the key)."""
+    from hil.control import controller_names
+
+    return _parser_for(controller_names())
+
+
+@functools.lru_cache(maxsize=4)
+def _parser_for(_controllers: tuple[str, ...]) -> argparse.ArgumentParser:
+    return build_parser()
 
 
 def _fault_main(rest: list[str]) -> int:
@@ -274,7 +305,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         with StopSignals() as _EARLY_STOP:
             return run_main(lambda a: a.func(a), build_parser, args, prog="hil")
-    return run_main(lambda a: a.func(a), build_parser, args, prog="hil")
+    return run_main(lambda a: a.func(a), _parser, args, prog="hil")
 
 
 if __name__ == "__main__":

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+from numba import njit
 from pydantic import Field
 
 from hil.control.base import (RAD_S_PER_RPM, ControlOutput, NominalModel, clamp,
@@ -14,6 +15,16 @@ if TYPE_CHECKING:
     from hil.analysis.linear import DiscreteSS
 
 
+@njit(cache=True)
+def pi_law(kp: float, ki: float, ts: float, lo: float, hi: float, integ: float, speed_ref_rpm: float,
+           speed_rpm: float) -> tuple[float, float]:
+    """One PI step with iq* limited to [lo, hi] (the envelope at the measured speed): (iq* [A], the
+    integrator's next value [A])."""
+    e = (speed_ref_rpm - speed_rpm) * RAD_S_PER_RPM
+    unsat = kp * e + integ
+    return clamp(unsat, lo, hi), integrate_unless_winding_up(integ, ki * ts * e, unsat, lo, hi)
+
+
 class PiController:
     """iq* = kp*e + ki*int(e), e = w* - w [rad/s]; iq* inside the envelope (NominalModel.iq_limits)."""
 
@@ -21,19 +32,20 @@ class PiController:
 
     def __init__(self, model: NominalModel, kp: float, ki: float) -> None:
         self.model = model
-        self.kp = kp
-        self.ki = ki
+        self.kp = float(kp)
+        self.ki = float(ki)
         self.integ = 0.0  # A
+        pi_law(self.kp, self.ki, model.ts_s, -model.i_max_a, model.i_max_a, 0.0, 0.0, 0.0)  # load it now
 
     def reset(self, speed_rpm: float = 0.0) -> None:
         self.integ = 0.0
 
     def step(self, speed_ref_rpm: float, speed_rpm: float, iq_meas_a: float) -> ControlOutput:
-        e = (speed_ref_rpm - speed_rpm) * RAD_S_PER_RPM
-        lo, hi = self.model.iq_limits(speed_rpm)
-        unsat = self.kp * e + self.integ
-        self.integ = integrate_unless_winding_up(self.integ, self.ki * self.model.ts_s * e, unsat, lo, hi)
-        return ControlOutput(clamp(unsat, lo, hi), 0.0, 0.0, 0.0)
+        m = self.model
+        lo, hi = m.iq_limits(speed_rpm)
+        iq_ref, self.integ = pi_law(self.kp, self.ki, m.ts_s, lo, hi, self.integ, float(speed_ref_rpm),
+                                     float(speed_rpm))
+        return ControlOutput(iq_ref, 0.0, 0.0, 0.0)
 
 
 # ------------------------------------------------------------------------------------ declaration

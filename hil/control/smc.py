@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+from numba import njit
 from pydantic import Field
 
 from hil.control.base import (RAD_S_PER_RPM, ControlOutput, NominalModel, clamp,
@@ -25,8 +26,26 @@ if TYPE_CHECKING:
     from hil.analysis.linear import DiscreteSS
 
 
+@njit(cache=True)
 def sign(x: float) -> float:
     return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
+
+
+@njit(cache=True)
+def smc_law(c: float, k1: float, k3: float, phi: float, use_sign: bool, a0: float, ts: float, lo: float,
+            hi: float, sigma: float, speed_ref_rpm: float, speed_rpm: float, compensate: bool,
+            d_hat: float) -> tuple[float, float, float]:
+    """One SMC step with iq* limited to [lo, hi] (the envelope at the measured speed): (iq* [A], s [rad/s],
+    the surface integral's next value [rad]). With ``compensate`` the observer's ``d_hat`` [rad/s^2] is
+    added as +d_hat/a0."""
+    w = speed_rpm * RAD_S_PER_RPM
+    e = speed_ref_rpm * RAD_S_PER_RPM - w
+    s = e + c * sigma
+    sw = sign(s) if use_sign else sat(s / phi)
+    unsat = (c * e + k1 * s) / a0 + k3 * sw
+    if compensate:
+        unsat += d_hat / a0
+    return clamp(unsat, lo, hi), s, integrate_unless_winding_up(sigma, ts * e, unsat, lo, hi)
 
 
 class SmcController:
@@ -37,14 +56,16 @@ class SmcController:
         if switching not in ("sign", "sat"):
             raise ValueError(f"switching must be 'sign' or 'sat', not {switching!r}")
         self.model = model
-        self.c = c
-        self.k1 = k1
-        self.k3 = k3
-        self.phi = phi
+        self.c = float(c)
+        self.k1 = float(k1)
+        self.k3 = float(k3)
+        self.phi = float(phi)
         self.switching = switching
         self.observer = observer
         self.name = "smc-smdo" if observer is not None else f"smc-{switching}"
         self.sigma = 0.0  # int(e) [rad]
+        smc_law(self.c, self.k1, self.k3, self.phi, switching == "sign", model.a0, model.ts_s, -model.i_max_a,
+                model.i_max_a, 0.0, 0.0, 0.0, observer is not None, 0.0)  # load the compiled law now
 
     def reset(self, speed_rpm: float = 0.0) -> None:
         self.sigma = 0.0
@@ -53,19 +74,14 @@ class SmcController:
 
     def step(self, speed_ref_rpm: float, speed_rpm: float, iq_meas_a: float) -> ControlOutput:
         m = self.model
-        w = speed_rpm * RAD_S_PER_RPM
-        e = speed_ref_rpm * RAD_S_PER_RPM - w
-        s = e + self.c * self.sigma
-        sw = sign(s) if self.switching == "sign" else sat(s / self.phi)
-        unsat = (self.c * e + self.k1 * s) / m.a0 + self.k3 * sw
-        d_hat_nm = 0.0
+        d_hat = 0.0
         if self.observer is not None:
-            d_hat = self.observer.update(w, iq_meas_a)
-            unsat += d_hat / m.a0
-            d_hat_nm = m.inertia_kgm2 * d_hat
+            d_hat = self.observer.update(speed_rpm * RAD_S_PER_RPM, iq_meas_a)
         lo, hi = m.iq_limits(speed_rpm)
-        self.sigma = integrate_unless_winding_up(self.sigma, m.ts_s * e, unsat, lo, hi)
-        return ControlOutput(clamp(unsat, lo, hi), 0.0, d_hat_nm, s)
+        iq_ref, s, self.sigma = smc_law(self.c, self.k1, self.k3, self.phi, self.switching == "sign", m.a0,
+                                        m.ts_s, lo, hi, self.sigma, float(speed_ref_rpm), float(speed_rpm),
+                                        self.observer is not None, d_hat)
+        return ControlOutput(iq_ref, 0.0, m.inertia_kgm2 * d_hat, s)
 
 
 # ------------------------------------------------------------------------------------ declarations

@@ -65,6 +65,9 @@ def write_report(out_dir: Path, progress: bool = True, *, scenarios: list[str] |
                             d.paper_value("rise_time_s", "smc-smdo"))
     d.margins = loop_margins(cfg, gains, ctrls)
     d.figures = figures.make_figures(out_dir, d)
+    from hil.app.report.robustness import report_section
+
+    d.robustness_md, d.robustness = report_section(out_dir, scens, ctrls, workers)
     d.timing = {"simulations_s": t_sims, "total_s": time.perf_counter() - t_start, "workers": workers,
                 "runs": len(jobs)}
     path = out_dir / "report.md"
@@ -82,7 +85,7 @@ def markdown(d: ReportData) -> str:
     t = d.timing
     parts = (narrative.introduction(d) + tables.paper_table(d) + tables.all_controllers(d)
              + narrative.figures_section(d) + tables.loop_table(d) + tables.envelope_table(d)
-             + narrative.differences(d) + tables.gains_table(d) + tables.appendix(d)
+             + narrative.differences(d) + tables.gains_table(d) + tables.appendix(d) + [d.robustness_md]
              + [f"---\nWall time: {t['total_s']:.1f} s ({len(d.runs)} simulations in {t['simulations_s']:.1f} s "
                 f"on {t['workers']} process(es)).\n"])
     return "\n".join(parts)
@@ -101,5 +104,6 @@ def _json(d: ReportData) -> dict:
         "loops": d.margins,
         "physics": d.facts,
         "figures": [f for f, _ in d.figures],
+        "robustness": d.robustness,
         "timing": {**d.timing, "per_run_s": {f"{k[0]}/{k[1]}/{k[2]}": v[2] for k, v in d.runs.items()}},
     }

@@ -26,6 +26,8 @@ class ReportData:
     quantisation: str = ""
     speed_step: str = "paper-speed-step"
     timing: dict[str, Any] = field(default_factory=dict)
+    robustness: dict[str, Any] | None = None  # the paper-robustness sweep's summary (hil.app.report.robustness)
+    robustness_md: str = ""
 
     def metric(self, set_name: str, scenario: str, ctrl: str, key: str) -> float | None:
         run = self.runs.get((set_name, scenario, ctrl))
