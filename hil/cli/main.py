@@ -27,8 +27,8 @@ def _cmd_sim(args: argparse.Namespace) -> int:
 
     if args.out:
         check_out_dir(Path(args.out))
-    signals, why_nodes, react = _sim_signals(scenario, args.controller, gains, plant_cfg,
-                                             dbc_path(args.dbc, args.fd))
+    signals, why_nodes, react, model = _sim_signals(scenario, args.controller, gains, plant_cfg,
+                                                    dbc_path(args.dbc, args.fd), nodes=scenario.cycle is not None)
     metrics = compute_metrics(signals, scenario, has_observer=has_observer(args.controller))
     if args.out:
         out = Path(args.out)
@@ -43,12 +43,12 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         result["cycle"] = scenario_cycle_metrics(scenario, plant_cfg, signals)
         from hil.app.energy import cycle_energy
 
-        energy = cycle_energy(plant.model, result["cycle"]["distance_km"])
+        energy = cycle_energy(model, result["cycle"]["distance_km"])
         result["energy"] = energy["energy"]
         if args.out:
             from hil.app.energy import write_energy_outputs
 
-            write_energy_outputs(Path(args.out), scenario, plant_cfg, signals, plant.model, energy)
+            write_energy_outputs(Path(args.out), scenario, plant_cfg, signals, model, energy)
     if args.json:
         print_json({**result, **({"reactions": react} if react else {})})
     else:
@@ -67,18 +67,22 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _sim_signals(scenario, controller, gains, plant_cfg, dbc):  # noqa: ANN001, ANN202
+def _sim_signals(scenario, controller, gains, plant_cfg, dbc, nodes=False):  # noqa: ANN001, ANN202
     """The run on the compiled path (:mod:`hil.compiled`, bit-identical to the nodes, no protocol reactions in
-    a run it applies to), or on the Python nodes where it does not: (signals, why the nodes ran or None,
-    the nodes' reactions)."""
+    a run it applies to), or on the Python nodes where it does not or ``nodes`` asks for them (a cycle's
+    energy ledger reads the plant model's state and series): (signals, why the nodes ran or None, the
+    nodes' reactions, the plant model or None)."""
     from hil.app.sim import default_codec, reactions, simulate_nodes
     from hil.compiled import simulate_or_reason
 
-    signals, why = simulate_or_reason(scenario, controller, gains, plant_cfg, dbc=dbc)
-    if signals is not None:
-        return signals, None, {}
+    if nodes:
+        why = "the energy ledger of a drive cycle reads the plant model's state (Python nodes)"
+    else:
+        signals, why = simulate_or_reason(scenario, controller, gains, plant_cfg, dbc=dbc)
+        if signals is not None:
+            return signals, None, {}, None
     signals, plant, ctrl = simulate_nodes(scenario, controller, gains, plant_cfg, codec=default_codec(dbc))
-    return signals, why, reactions(plant, ctrl)
+    return signals, why, reactions(plant, ctrl), plant.model
 
 
 def _cmd_run(args: argparse.Namespace) -> int:

@@ -19,7 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from hil.canbus.codec import dbc_path
-from hil.compiled.inputs import QUANTISED, LockstepInputs, build_inputs, dbc_facts, has_bus_faults
+from hil.compiled.inputs import (QUANTISED, LockstepInputs, build_inputs, dbc_facts, has_bus_faults,
+                                 varying_dc_link)
 from hil.compiled.loop import N_CTRL_FIELDS, N_PLANT_FIELDS, NL, OK, OUT_OF_RANGE, run_batch, run_lockstep
 from hil.config import GainSet, PlantConfig, Scenario
 from hil.errors import DbcError
@@ -83,6 +84,9 @@ def simulate_or_reason(scenario: Scenario, controller: str, gains: GainSet, plan
     runs the Python nodes then and says why."""
     if has_bus_faults(scenario):
         return None, "the scenario injects bus faults, which only the Python nodes model"
+    if varying_dc_link(scenario):
+        return None, ("a battery or a Vdc event: the controllers' envelope follows the Vdc INV_Status reports, "
+                      "which the compiled laws do not model yet")
     if dbc_facts(dbc) is None:
         return None, (f"{dbc_path(dbc).name}: a loop signal is not linear or VCU_SpeedRequest is not sent "
                       "in phase 0")

@@ -117,6 +117,12 @@ def controller_law(controller: object) -> np.ndarray | None:
     return None
 
 
+def varying_dc_link(scenario: Scenario) -> bool:
+    """A battery or a Vdc event: the nodes' controllers follow the Vdc INV_Status reports (every 10 ms), the
+    compiled laws keep the configured one (not modelled yet)."""
+    return scenario.dc_source == "battery" or any(e.vdc_v is not None for e in scenario.params)
+
+
 def build_inputs(scenario: Scenario, controller: str, gains: GainSet, plant_cfg: PlantConfig,
                  nominal_cfg: PlantConfig | None = None, dbc: Path | None = None) -> LockstepInputs | None:
     """The run's inputs, or None where the compiled loop does not apply (bus faults, an unknown controller
@@ -138,7 +144,7 @@ def plant_inputs(scenario: Scenario, plant_cfg: PlantConfig, nominal_cfg: PlantC
     """Everything but the controller (``law`` empty); None where the compiled loop does not apply.
     ``dbc``: the DBC whose quantisation the frames get (default :func:`hil.canbus.codec.dbc_path`)."""
     facts = dbc_facts(dbc)
-    if facts is None or has_bus_faults(scenario):
+    if facts is None or has_bus_faults(scenario) or varying_dc_link(scenario):
         return None
     q, vcu_period_s = facts
     node = PlantModel(plant_cfg, scenario)

@@ -295,10 +295,8 @@ class Plant:
         """The true DC-link voltage: the battery's terminals at its last current (it sags under load), or the
         supply's (scenario events can sag it)."""
         d = self.drive[0]
-        if d["battery"] > 0.5:
-            soc_now = float(d["soc0"] - self.x[state.X_Q_BAT] / d["q_as"])
-            v_oc = float(np.interp(min(max(soc_now, 0.0), 1.0), np.linspace(0.0, 1.0, N_OCV), d["ocv"]))
-            return v_oc - float(d["r_bat"] * self.x[state.X_IBAT])
+        if d["battery"] > 0.5:  # the kernel's figure at the last substep (a compiled loop reads the same slot)
+            return float(self.x[state.X_VDC]) if self.x[X_T] > 0.0 else float(ocv(d, d["soc0"]))
         return float(d["vmax"]) * math.sqrt(3.0)
 
     @property

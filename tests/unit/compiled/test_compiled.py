@@ -77,7 +77,9 @@ SENSOR_FAULTS = [
     {"t": 0.6, "kind": "speed-stuck", "duration_s": 0.05},
     {"t": 0.9, "kind": "speed-stuck", "duration_s": 0.2},
 ]
-PARAMS = [{"t": 0.25, "inertia_kgm2": 0.17, "vdc_v": 600.0}, {"t": 0.5, "rs_ohm": 0.7, "flux_wb": 0.13}]
+# no Vdc event: the nodes' controllers follow the Vdc INV_Status reports, the compiled laws do not (yet), so
+# such a run takes the nodes (test_a_varying_dc_link_takes_the_nodes)
+PARAMS = [{"t": 0.25, "inertia_kgm2": 0.17}, {"t": 0.5, "rs_ohm": 0.7, "flux_wb": 0.13}]
 
 
 @pytest.mark.parametrize("controller", CONTROLLERS)
@@ -89,6 +91,14 @@ def test_sensor_faults_and_parameter_events_are_bit_identical(controller, plant,
     assert_identical(compiled, reference)
     # the faults did act: the recorded measurement is held while the sensor is stuck
     assert np.ptp(reference["speed"][600:650]) > 0.0
+
+
+def test_a_varying_dc_link_takes_the_nodes(plant):
+    gains = gain_set("paper")[1]
+    sag = _scenario(params=[{"t": 0.25, "vdc_v": 600.0}])
+    assert simulate_compiled(sag, "pi", gains, plant) is None
+    battery = Scenario.model_validate({**load_scenario("cycle-hwfet").model_dump(), "duration_s": 1.0})
+    assert battery.dc_source == "battery" and simulate_compiled(battery, "pi", gains, plant) is None
 
 
 VEHICLE = [s for s in scenario_names() if s.startswith("vehicle-")]
@@ -109,9 +119,10 @@ def test_vehicle_scenarios_are_bit_identical(controller, plant, quantisers):
 
 @pytest.mark.parametrize("controller", CONTROLLERS)
 def test_cycle_excerpt_is_bit_identical(controller, plant, quantisers):
-    """15 s of HWFET: the VCU driver robot's request with preview, the car, the firmware's torque mode."""
+    """15 s of HWFET: the VCU driver robot's request with preview, the car, the firmware's torque mode (on the
+    laboratory supply: with the cycle's battery the run takes the nodes, test_a_varying_dc_link_takes_the_nodes)."""
     base = load_scenario("cycle-hwfet")
-    scenario = Scenario.model_validate({**base.model_dump(), "duration_s": 15.0})
+    scenario = Scenario.model_validate({**base.model_dump(), "duration_s": 15.0, "dc_source": "supply"})
     gains = gain_set("fair")[1]
     compiled = simulate_compiled(scenario, controller, gains, plant)
     assert compiled is not None
