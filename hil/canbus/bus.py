@@ -33,9 +33,12 @@ from hil.canbus import netns
 from hil.errors import BusError, ConfigError
 
 __all__ = ["BusSpec", "parse_bus_spec", "open_bus", "FilteredBus", "vcan_available", "socketcan_supported",
-           "DEFAULT_MULTICAST_GROUP"]
+           "DEFAULT_MULTICAST_GROUP", "MAX_RX_PER_CYCLE"]
 
 DEFAULT_MULTICAST_GROUP = "239.74.163.2"
+#: frames a daemon handles at most per cycle (the plant between waking and its tick, hil-ctrl per cycle); a
+#: flood beyond it waits for the next cycle, so rogue traffic cannot delay a safe-state check (issue 11)
+MAX_RX_PER_CYCLE = 64
 _ALLOW_ENV = "HIL_ALLOW_MULTICAST"
 _SYSFS_NET = Path("/sys/class/net")
 

@@ -14,6 +14,7 @@ from typing import Any
 
 import can
 
+from hil.canbus.bus import MAX_RX_PER_CYCLE
 from hil.config import FaultEvent
 from hil.control.base import SpeedController
 from hil.daemon.base import DaemonBase, DaemonSettings
@@ -22,7 +23,6 @@ from hil.daemon.lockstep import DONE_ID, HELLO, STEP_ID, handshake_cycle, handsh
 from hil.node.ctrl import CtrlNode
 from hil.realtime.stats import LatencyStats
 
-MAX_RX_PER_CYCLE = 64  # frames handled at most per cycle; a flood beyond it waits (bounded work per cycle)
 
 CTRL_SIGNALS = (
     "observer/d_hat_nm", "observer/sliding",

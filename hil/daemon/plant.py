@@ -16,6 +16,7 @@ from typing import Any
 
 import can
 
+from hil.canbus.bus import MAX_RX_PER_CYCLE
 from hil.config import PlantConfig, Scenario
 from hil.daemon.base import DaemonBase, DaemonSettings
 from hil.daemon.common import PeakHold, Say
@@ -24,7 +25,6 @@ from hil.node.plant import CmdVerdict, PlantNode
 from hil.realtime.clock import DeadlineLoop, MonotonicClock
 from hil.realtime.stats import LatencyStats
 
-MAX_DRAIN = 64  # frames handled at most between waking and the tick (a flood waits for the next cycle)
 
 PLANT_SIGNALS = (
     "speed/actual_rpm", "speed/reference_rpm",
@@ -65,7 +65,7 @@ class PlantDaemon(DaemonBase):
         self.round_trip, self.round_trip_handled, self.frame_age = LatencyStats(), LatencyStats(), LatencyStats()
         self.fb_sent_at = [math.nan] * 16
         self.rx_frames = 0
-        self.drain_capped = 0  # cycles whose pre-tick drain stopped at MAX_DRAIN with frames still queued
+        self.drain_capped = 0  # cycles whose pre-tick drain stopped at MAX_RX_PER_CYCLE, frames still queued
         self.last = {"late": 0.0, "compute": 0.0, "rt": 0.0, "age": 0.0}
         self.timing_peaks = PeakHold(4)  # lateness, compute, round trip, frame age
 
@@ -77,6 +77,8 @@ class PlantDaemon(DaemonBase):
     def _handle(self, msg: can.Message, t: float) -> None:
         self.rx_frames += 1
         self.log_rx(msg)
+        if msg.timestamp and not self.s.lockstep:  # real time: the node time it arrived (its receive stamp)
+            t -= min(max(0.0, time.time() - msg.timestamp), 0.1)
         verdict = self.node.on_frame(msg, t)
         if verdict >= CmdVerdict.RESYNC and msg.timestamp:
             self.last["age"] = max(0.0, (time.time() - msg.timestamp) * 1e6)
@@ -126,7 +128,7 @@ class PlantDaemon(DaemonBase):
             tick = loop.catch_up(loop.wait())
             k = min(tick.k, n - 1)
             node.skip(k_done + 1, k)  # missed slots first, supervised in their own (simulated) time
-            for _ in range(MAX_DRAIN):  # the last moments of the previous cycle; bounded, so a flood can't
+            for _ in range(MAX_RX_PER_CYCLE):  # the end of the last cycle; bounded, so a flood can't
                 if (msg := bus.recv(0.0)) is None:  # hold back the tick (and its safe-state check)
                     break
                 self._handle(msg, self._now())

@@ -9,6 +9,11 @@ the signatures that one transmitter per ID cannot produce:
   cycles. A conflicting frame is REPEATED (the counter of the last accepted frame) with a different payload,
   or 1..MaxDeltaCounter counts *behind* the last accepted frame. One faulty sender cannot alternate like
   that: a frozen counter gives REPEATED frames only, a delayed window interleaves frames ~10 counts apart;
+- **a genuine frame turning REPEATED**, on the first conflict: a REPEATED frame with a different payload
+  whose accepted twin came less than half a period after the accepted frame before it. That is the rogue's
+  frame c+1 sent right after the genuine c, then the genuine c+1 (or the zero command of a controller that
+  saw the rogue): one sender's frozen counter repeats a frame that came a whole period after its
+  predecessor;
 - **own ID from the bus**: a frame with an ID this node transmits arriving from the bus (not an echo of its
   own transmission).
 
@@ -28,6 +33,9 @@ HOLD_S = 0.05
 #: (``periods_s``; 1 ms when not given) to count as an alternation
 WINDOW_PERIODS = 3
 WINDOW_S = WINDOW_PERIODS * 0.001
+#: an accepted frame less than this many periods after the accepted frame before it is early: a REPEATED
+#: frame with other data after it is a second transmitter at once
+EARLY_PERIODS = 0.5
 #: alternations (conflict, then an accepted frame) that make a second transmitter, within MEMORY_PERIODS
 #: periods of each other (a controller in FAULT sends only every 10 ms: the rogue's pattern is slower then)
 ALTERNATIONS = 2
@@ -41,6 +49,8 @@ class _Sequence:
     t_conflict: float | None = None  # a conflicting frame waiting for the accepted frame after it
     alternations: int = 0
     t_alternation: float = float("-inf")
+    t_ok: float = float("-inf")  # arrival of the last accepted frame
+    early: bool = False  # the last accepted frame came early (EARLY_PERIODS) after the one before it
 
 
 @dataclass
@@ -60,7 +70,8 @@ class IntrusionMonitor:
         finding's text (a new intrusion) or None. Call for every frame of the messages the node receives.
         ``stamp``: the time to report a finding at (scenario time), if not ``t``."""
         seq = self._seq.setdefault(name, _Sequence())
-        window = WINDOW_PERIODS * self.periods_s[name] if name in self.periods_s else WINDOW_S
+        period = self.periods_s.get(name, WINDOW_S / WINDOW_PERIODS)
+        window = WINDOW_PERIODS * period
         if state is E2EState.OK:
             found = None
             if seq.t_conflict is not None and t - seq.t_conflict <= window:
@@ -72,16 +83,22 @@ class IntrusionMonitor:
                     found = self._found(name, t, f"accepted frames alternate with conflicting ones "
                                                  f"(counter {counter})", stamp)
             seq.counter, seq.data, seq.t_conflict = counter, bytes(data), None
+            seq.early, seq.t_ok = t - seq.t_ok < EARLY_PERIODS * period, t
             return found
         if counter is None or seq.counter is None:
             return None
         behind = (seq.counter - counter) % COUNTER_MODULO
         repeated = state is E2EState.REPEATED and bytes(data) != seq.data
         back = state is E2EState.WRONG_SEQUENCE and 1 <= behind <= MAX_DELTA_COUNTER
-        if repeated or back:
-            seq.t_conflict = t
-            if self.active(t):  # a known intruder: every conflicting frame is counted
-                self.frames[name] = self.frames.get(name, 0) + 1
+        if not (repeated or back):
+            return None
+        seq.t_conflict = t
+        if repeated and seq.early:
+            seq.early = False
+            return self._found(name, t, f"a frame repeats counter {counter} with other data right after "
+                                        "an early frame", stamp)
+        if self.active(t):  # a known intruder: every conflicting frame is counted
+            self.frames[name] = self.frames.get(name, 0) + 1
         return None
 
     def on_own_id(self, name: str, t: float, stamp: float | None = None) -> str | None:

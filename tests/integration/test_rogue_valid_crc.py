@@ -65,22 +65,22 @@ def test_a_valid_crc_spoofer_of_the_command_is_detected_refused_and_the_plant_go
     assert rogue, "the rogue's frames are not in the plant's CAN log"
     t_rogue = rogue[0] - t0
     assert 0.2 < t_rogue < 1.9, f"the rogue started at {t_rogue:.3f} s, outside the scenario"
-    # detected within 3 cycles: the controller sees its own ID on the bus at once (FAULT, zero command),
-    # the plant sees the two sequences on MCU_CurrentCmd
+    # detected within 3 cycles by both: the controller sees its own ID on the bus at once (FAULT, and a zero
+    # command that repeats the rogue's counter), the plant that frame turning REPEATED right after the rogue's
     assert ctrl["intrusions"] and "own ID" in ctrl["intrusions"][0]["text"], ctrl["events"]
-    t_found = min(ctrl["intrusions"][0]["t"], *(i["t"] for i in plant["intrusions"][:1]))
-    assert t_rogue - SLACK_S <= t_found <= t_rogue + 3 * CYCLE_S + SLACK_S, (t_rogue, t_found)
     assert plant["intrusions"] and "MCU_CurrentCmd" in plant["intrusions"][0]["text"], plant["events"]
+    for node in (ctrl, plant):
+        t_found = node["intrusions"][0]["t"]
+        assert t_rogue - SLACK_S <= t_found <= t_rogue + 3 * CYCLE_S + SLACK_S, (t_rogue, node["intrusions"])
     assert plant["intrusion_frames"]["MCU_CurrentCmd"] > 0
-    # the plant SAFE within the command timeout + 1 cycle of the first rogue frame
+    # the plant SAFE at its detection, within 3 cycles of the first rogue frame
     t_safe = [t for t in plant["safe_state_entries_s"] if t >= t_rogue - SLACK_S]
-    assert t_safe and t_safe[0] <= t_rogue + 0.005 + CYCLE_S + SLACK_S, (t_rogue, plant["safe_state_entries_s"])
-    # never applied much beyond the detection window: the rogue's -40 A is latched for at most 5 cycles
+    assert t_safe and t_safe[0] <= t_rogue + 3 * CYCLE_S + SLACK_S, (t_rogue, plant["safe_state_entries_s"])
+    # never applied beyond the detection window: the rogue's -40 A drives the machine (RUN rows) in at most
+    # 3 cycles (measured 0 in 4 of 4 runs at load 2-8)
     with np.load(tmp_path / "plant.npz") as rec:
         iq_ref, state = rec["iq_ref"], rec["inv_state"]
-    # (the plant's own finding needs two alternations; until the controller's FAULT or the plant's SAFE
-    # takes over, the rogue's latched command stands: measured 2-4 cycles on this machine)
-    assert int(np.sum(np.isclose(iq_ref, -40.0))) <= 5
+    assert int(np.sum(np.isclose(iq_ref, -40.0))) <= 3
     k_safe = int(round(t_safe[0] / CYCLE_S))
     # (row k_safe is recorded with the state the cycle started in; SAFE from the next row on)
     assert np.all(state[k_safe + 1:k_safe + 200] == SAFE), "the plant left SAFE while the rogue was sending"
@@ -101,9 +101,9 @@ def test_a_valid_crc_spoofer_of_the_speed_request_is_detected_at_once_by_the_pla
         state = rec["inv_state"]
     k_found = int(plant["intrusions"][0]["t"] / CYCLE_S)
     assert state[k_found + 1] == SAFE, "the plant was not SAFE in the cycle after the detection"
-    # the controller took the rogue's 500 rpm at most until it saw the two sequences itself (3 request
-    # periods), while the plant was already SAFE
+    # the controller took the rogue's 500 rpm at most until the next genuine request repeated its counter (one
+    # request period: measured 7-9 cycles), while the plant was already SAFE and acted on none of its commands
     assert ctrl["intrusions"] and "VCU_SpeedRequest" in ctrl["intrusions"][0]["text"]
     with np.load(tmp_path / "ctrl.npz") as rec:
         took = int(np.sum(np.isclose(rec["speed_ref"], 500.0)))
-    assert took <= 3 * 10 + 1, f"{took} controller cycles on the rogue's speed request"
+    assert took <= 10 + 1, f"{took} controller cycles on the rogue's speed request"

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 from hil.canbus.e2e import COUNTER_MODULO, MAX_DELTA_COUNTER, E2EChecker
 from hil.node.intrusion import HOLD_S, IntrusionMonitor
 
@@ -23,33 +25,34 @@ def genuine(n, start=0.0):
     return [(start + k * CYCLE, k % COUNTER_MODULO, bytes([k % 256, 1])) for k in range(n)]
 
 
+def with_rogue(n, start, lag, step=1, data=b"\xd8\xff"):
+    """genuine(n) with a rogue frame ``lag`` s after each genuine one from ``start`` on, counter c+step."""
+    frames = []
+    for t, c, d in genuine(n):
+        frames.append((t, c, d))
+        if t >= start:
+            frames.append((t + lag, (c + step) % COUNTER_MODULO, data))
+    return frames
+
+
 def test_one_sender_in_sequence_is_never_an_intrusion():
     mon, found = feed(genuine(200))
     assert found == [] and mon.frames == {}
 
 
-def test_a_spoofer_with_counter_plus_one_after_each_genuine_frame_is_found_within_three_cycles():
-    frames = []
-    for t, c, d in genuine(100):
-        frames.append((t, c, d))
-        if t >= 0.050:  # from cycle 50 on, a rogue frame 50 µs after each genuine one, counter c+1, -40 A
-            frames.append((t + 50e-6, (c + 1) % COUNTER_MODULO, b"\xd8\xff"))
-    mon, found = feed(frames)
+def test_a_spoofer_with_counter_plus_one_after_each_genuine_frame_is_found_at_the_first_conflict():
+    # from cycle 50 on, a rogue frame 50 µs after each genuine one, counter c+1, -40 A
+    mon, found = feed(with_rogue(100, 0.050, 50e-6))
     assert len(found) == 1, found
     t_found, text = found[0]
-    assert 0.050 < t_found <= 0.050 + 3 * CYCLE
-    assert "MCU_CurrentCmd" in text and "second transmitter" in text
+    assert t_found == pytest.approx(0.051)  # the next genuine frame repeats the rogue's counter
+    assert "MCU_CurrentCmd" in text and "second transmitter" in text and "early" in text
     assert mon.active(0.0995) and not mon.active(0.0995 + HOLD_S + CYCLE)
     assert mon.frames["MCU_CurrentCmd"] > 50  # every contested frame after the finding is counted
 
 
 def test_a_spoofer_running_two_counts_ahead_is_found_too():
-    frames = []
-    for t, c, d in genuine(60):
-        frames.append((t, c, d))
-        if t >= 0.020:
-            frames.append((t + 50e-6, (c + 2) % COUNTER_MODULO, b"\x00\x09"))
-    _, found = feed(frames)
+    _, found = feed(with_rogue(60, 0.020, 50e-6, step=2, data=b"\x00\x09"))
     assert found and 0.020 < found[0][0] <= 0.020 + 3 * CYCLE
 
 
@@ -64,6 +67,23 @@ def test_single_sender_faults_are_not_intrusions():
     dropped = [f for k, f in enumerate(genuine(120)) if k % 5 not in (1, 2)]
     for frames in (frozen, delayed, skipped, dropped):
         _, found = feed(frames)
+        assert found == [], found
+
+
+def test_a_spoofer_answering_late_is_found_by_the_alternations_within_three_cycles():
+    # the rogue's c+1 comes 0.6 periods after the genuine c (not early): two alternations find it
+    _, found = feed(with_rogue(60, 0.020, 600e-6))
+    assert found and found[0][0] == pytest.approx(0.020 + 2 * CYCLE + 600e-6) and "alternate" in found[0][1]
+
+
+def test_one_sender_catching_up_then_freezing_its_counter_is_not_an_intrusion():
+    # two frames back to back (a late controller answering two feedbacks), in sequence, then a frozen counter
+    # a period later: the repeated frame's twin was on time
+    frames = genuine(40)
+    frames[20] = (frames[21][0] - 20e-6, *frames[20][1:])
+    frozen = [(t, frames[25][1] if k >= 26 else c, d) for k, (t, c, d) in enumerate(frames)]
+    for case in (frames, frozen):
+        _, found = feed(case)
         assert found == [], found
 
 

@@ -55,13 +55,15 @@ def drive_plant(node, codec, n, rogue_from=None):
     return statuses
 
 
-def test_a_spoofer_of_the_command_is_detected_within_three_cycles_and_the_plant_goes_safe(plant):
+def test_a_spoofer_of_the_command_is_detected_at_the_first_conflict_and_the_plant_goes_safe(plant):
     node, codec = plant
     statuses = drive_plant(node, codec, 300, rogue_from=200)
     st = node.stats()
     assert [f["t"] for f in st["intrusions"]], st["intrusions"]
     t_found = st["intrusions"][0]["t"]
-    assert 0.200 <= t_found <= 0.200 + 3 * CYCLE
+    # the rogue's first frame came at 0.200 15; the genuine frame of the next cycle repeats its counter
+    assert t_found == pytest.approx(0.201 + 100e-6)
+    assert "right after an early frame" in st["intrusions"][0]["text"]
     assert "MCU_CurrentCmd" in st["intrusions"][0]["text"]
     assert st["safe_state_entries_s"] and 0 <= t_found - st["safe_state_entries_s"][0] < CYCLE
     assert node.state == InverterState.SAFE  # and it stays there while the rogue keeps sending
@@ -69,8 +71,7 @@ def test_a_spoofer_of_the_command_is_detected_within_three_cycles_and_the_plant_
     # the rogue's −40 A was in the latched command for at most the detection window
     rec = node.trimmed_record()
     rogue = [k for k in range(len(rec["iq_ref"])) if rec["iq_ref"][k] < 0]
-    assert len(rogue) <= 3, rogue
-    assert all(200 <= k <= 203 for k in rogue)
+    assert rogue == [201], rogue  # latched at 0.200 15, applied over cycle 201, SAFE before cycle 202
     # INV_Status: SAFE with the intrusion bit (6) from the detection on
     late = statuses[-5:]
     assert all(s["InvSt_State"] == int(InverterState.SAFE) and int(s["InvSt_Faults"]) & (1 << 6) for s in late)
