@@ -176,7 +176,8 @@ class FilteredBus(can.BusABC):
     socketcan, no own-ID frame is an echo) comes from another transmitter: it is counted in
     ``own_id_foreign`` and delivered, so the node can raise an intrusion. Everything else is delegated to
     the wrapped bus (``inner``), including periodic sending (so socketcan keeps its kernel BCM tasks) and
-    filters. ``own_dropped`` counts the dropped echoes.
+    filters. ``own_dropped`` counts the dropped echoes, ``malformed`` the received datagrams that were no
+    valid CAN frame (dropped: a third node cannot stop a receiver with them).
     """
 
     ECHO_WINDOW = 64  # transmissions remembered for matching their echoes
@@ -187,6 +188,7 @@ class FilteredBus(can.BusABC):
         self.echoes = echoes
         self.own_dropped = 0
         self.own_id_foreign = 0
+        self.malformed = 0  # received datagrams that were no valid CAN frame (dropped)
         self._sent: deque[tuple[int, bytes]] = deque(maxlen=self.ECHO_WINDOW)
         self._ready = False
         super().__init__(channel=getattr(inner, "channel", None))
@@ -199,7 +201,18 @@ class FilteredBus(can.BusABC):
         inner_recv, own = self.inner.recv, self.own_ids
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
-            msg = inner_recv(timeout)
+            try:
+                msg = inner_recv(timeout)
+            except can.CanOperationError as exc:
+                if exc.__cause__ is None:  # the interface itself failed
+                    raise
+                # a datagram that is no valid CAN frame (udp_multicast: "could not unpack"; e.g. a third node's
+                # 20 bytes without the FD flag): consumed, counted, never a reason to stop the node
+                self.malformed += 1
+                msg = None
+                if deadline is None or deadline > time.monotonic():
+                    timeout = None if deadline is None else max(0.0, deadline - time.monotonic())
+                    continue
             if msg is None or msg.arbitration_id not in own or msg.is_extended_id:
                 return msg
             if not self._is_echo(msg):

@@ -23,14 +23,17 @@ import cantools
 from hil.canbus.busload import FD_LENGTHS, BusProfile, worst_case_load
 from hil.canbus.e2e import COUNTER_MODULO, E2EChecker, E2EState, crc8
 from hil.canbus.message import IDENTITY, LINEAR, MessageInfo, scaled
-from hil.errors import DbcError
+from hil.canbus.secoc import SecOC, Verifier, load_key
+from hil.errors import ConfigError, DbcError
 
-__all__ = ["DEFAULT_DBC", "FD_DBC", "FD_ENV", "REQUIRED", "Codec", "Encoder", "Quantiser", "Decoded", "RxTracker",
-           "dbc_path"]
+__all__ = ["DEFAULT_DBC", "FD_DBC", "SECOC_DBC", "FD_ENV", "REQUIRED", "Codec", "Encoder", "Quantiser", "Decoded", "RxTracker",
+           "dbc_path", "open_codec"]
 
 DEFAULT_DBC = Path(__file__).resolve().parents[2] / "dbc" / "hil_ev.dbc"
 #: the CAN FD profile: the same messages as FD frames with the bit-rate switch (tools/make_fd_dbc.py)
 FD_DBC = DEFAULT_DBC.with_name("hil_ev_fd.dbc")
+#: the authenticated profile on CAN FD (hil/canbus/secoc.py), also written by tools/make_fd_dbc.py
+SECOC_DBC = DEFAULT_DBC.with_name("hil_ev_fd_secoc.dbc")
 #: ``HIL_CAN_FD=1`` makes the CAN FD profile the default of every command (``--fd`` / ``--no-fd`` decide)
 FD_ENV = "HIL_CAN_FD"
 
@@ -45,12 +48,27 @@ def fd_default() -> bool:
     raise DbcError(f"environment {FD_ENV}={os.environ[FD_ENV]!r}: expected 1 or 0")
 
 
-def dbc_path(dbc: str | Path | None = None, fd: bool | None = None) -> Path:
-    """The DBC of a run: ``dbc`` if given, else the CAN FD profile's (``fd``, default from ``HIL_CAN_FD``)
-    or the classical one."""
+def dbc_path(dbc: str | Path | None = None, fd: bool | None = None, secoc: bool = False) -> Path:
+    """The DBC of a run: ``dbc`` if given, else the authenticated profile's (``secoc``: a key was given), the
+    CAN FD profile's (``fd``, default from ``HIL_CAN_FD``) or the classical one."""
     if dbc is not None:
         return Path(dbc)
+    if secoc:
+        return SECOC_DBC
     return FD_DBC if (fd_default() if fd is None else fd) else DEFAULT_DBC
+
+
+def open_codec(dbc: str | Path, secoc_key: str | Path | None = None, fv_start: int = 0) -> Codec:
+    """The codec of a node that sends: ``dbc``'s; with ``secoc_key`` (a key file, :func:`hil.canbus.secoc.load_key`) that of the
+    authenticated profile, whose senders start their freshness values at ``fv_start``."""
+    secoc = SecOC(load_key(secoc_key), fv_start) if secoc_key is not None else None
+    codec = Codec(dbc, secoc)
+    if secoc is None and codec.secured:
+        raise DbcError(f"{codec.display}: the authenticated profile needs its key (--secoc-key FILE)")
+    if secoc is not None and not codec.secured:
+        raise ConfigError(f"--secoc-key: {codec.display} is not the authenticated profile (leave out --dbc, "
+                          f"or give {SECOC_DBC.parent.name}/{SECOC_DBC.name})")
+    return codec
 
 #: message name -> (signal prefix, payload signals) that the daemons rely on; each also has
 #: ``<prefix>_Counter`` and ``<prefix>_CRC``.
@@ -97,12 +115,17 @@ class Encoder:
     ``next_counter`` (0..15) is the counter the next normal :meth:`encode` call puts in the frame.
     """
 
-    __slots__ = ("info", "next_counter", "_encode", "_id", "_dlc", "_fd", "_brs", "_cnt", "_crc", "_k",
-                 "_seed")
+    __slots__ = ("info", "next_counter", "next_fv", "_encode", "_id", "_dlc", "_fd", "_brs", "_cnt", "_crc",
+                 "_k", "_seed", "_secoc", "_auth", "_keyless")
 
-    def __init__(self, info: MessageInfo) -> None:
+    def __init__(self, info: MessageInfo, secoc: SecOC | None = None) -> None:
         self.info = info
         self.next_counter = 0
+        #: the authenticated profile: the freshness value of the next frame (+1 per frame)
+        self._secoc = secoc if info.secured else None
+        self._keyless = info.secured and secoc is None
+        self.next_fv = secoc.fv_start if self._secoc is not None else 0
+        self._auth = info.auth_len
         self._encode = info.msg.encode
         self._id = info.frame_id
         self._dlc = info.dlc
@@ -130,6 +153,8 @@ class Encoder:
         :meth:`MessageInfo.pack` (bytes tested equal to cantools' strict encode; cantools itself packs what
         that does not cover), because cantools' strict encode costs 6-9 us per frame.
         """
+        if self._keyless:
+            raise DbcError(f"{self.info.name}: the authenticated profile cannot send without its key")
         if counter is None:
             c = self.next_counter
         elif type(counter) is int and 0 <= counter < COUNTER_MODULO:
@@ -144,11 +169,14 @@ class Encoder:
         else:
             buf = self._cantools_encode(values, c)
         if cnt is not None:
-            k = self._k
-            crc = crc8(buf[1:] if k == 0 else buf[:k] + buf[k + 1:], self._seed)
+            k, auth = self._k, buf[:self._auth]
+            crc = crc8(auth[1:] if k == 0 else auth[:k] + auth[k + 1:], self._seed)
             buf[k] = crc ^ 0xFF if corrupt_crc else crc
             if counter is None:
                 self.next_counter = (c + 1) % COUNTER_MODULO
+        if self._secoc is not None:
+            self._secoc.seal(self._id, buf, self.next_fv)
+            self.next_fv += 1
         return can.Message(timestamp=timestamp, arbitration_id=self._id, data=buf, is_extended_id=False,
                            is_fd=self._fd, bitrate_switch=self._brs, dlc=self._dlc, check=False)
 
@@ -216,8 +244,9 @@ class Codec:
     Messages may be CAN FD frames (``VFrameFormat StandardCAN_FD``, lengths up to 64 bytes) only on an FD bus.
     """
 
-    def __init__(self, path: str | Path = DEFAULT_DBC) -> None:
+    def __init__(self, path: str | Path = DEFAULT_DBC, secoc: SecOC | None = None) -> None:
         self.path = Path(path)
+        self.secoc = secoc
         self.display = _display(self.path)
         try:
             self.db = cantools.database.load_file(str(self.path), strict=True)
@@ -251,6 +280,7 @@ class Codec:
             info = MessageInfo(self.display, msg)
             self._by_name[msg.name] = info
             self._by_id[msg.frame_id] = info
+        self.secured = any(i.secured for i in self._by_name.values())  # the authenticated profile
 
     def _profile(self) -> BusProfile:
         attrs = self.db.dbc.attributes if self.db.dbc is not None else {}
@@ -283,7 +313,13 @@ class Codec:
 
     def encoder(self, msg_name: str) -> Encoder:
         """A new :class:`Encoder` (with its own counter starting at 0) for ``msg_name``."""
-        return Encoder(self._info(msg_name))
+        return Encoder(self._info(msg_name), self.secoc)
+
+    def verifier(self) -> Verifier | None:
+        """The authenticated profile's receive check for one node (None without the profile)."""
+        if self.secoc is None:
+            return None
+        return Verifier(self.secoc, {i.frame_id: i.name for i in self._by_name.values() if i.secured})
 
     def quantiser(self, msg_name: str) -> Quantiser:
         """A :class:`Quantiser` for ``msg_name``."""
@@ -404,6 +440,18 @@ class RxTracker:
             self.checkers[name] = E2EChecker(t, max_delta_counter)
         self._latest: dict[str, tuple[dict[str, Any], float]] = {}
         self.unknown_frames = 0
+        self.verifier = codec.verifier()
+
+    def authentic(self, msg: can.Message) -> bool:
+        """The authenticated profile: whether ``msg`` carries a valid MAC and a fresh freshness value (always
+        True without the profile, and for IDs outside the DBC); a node acts on no frame for which it is
+        False (counted in :meth:`secoc_stats`)."""
+        v = self.verifier
+        return v is None or msg.is_extended_id or v.accept(msg.arbitration_id, msg.data)
+
+    def secoc_stats(self) -> dict[str, Any]:
+        """``{"secoc": {...}}`` of the authenticated profile's checks, or {} without it."""
+        return {} if self.verifier is None else {"secoc": self.verifier.stats()}
 
     def on_frame(self, msg: can.Message, now: float) -> tuple[Decoded | None, E2EState]:
         """Decode and check one received frame: (None, NODATA) for an unknown ID, else (decoded, verdict)."""

@@ -22,6 +22,7 @@ from typing import Any
 from cantools.database.conversion import IdentityConversion, LinearConversion
 
 from hil.canbus.e2e import crc8
+from hil.canbus.secoc import AUTHENTIC_BYTES, FV_BYTES, MAC_BYTES, SECURED_BYTES
 from hil.errors import DbcError
 
 __all__ = ["IDENTITY", "LINEAR", "GENERIC", "NUM_ERRORS", "SignalInfo", "MessageInfo", "scaled"]
@@ -30,6 +31,7 @@ __all__ = ["IDENTITY", "LINEAR", "GENERIC", "NUM_ERRORS", "SignalInfo", "Message
 IDENTITY, LINEAR, GENERIC = 0, 1, 2
 NUM_ERRORS = (ValueError, OverflowError, TypeError, KeyError)
 _NUMBER = (int, float)
+_SECOC_SUFFIXES = ("_Freshness", "_MAC")
 
 
 def scaled(raw: int, kind: int, scale: float, offset: float, conv: Any) -> Any:
@@ -113,7 +115,9 @@ class MessageInfo:
             raise DbcError(f"{where}: {counters[0].name} must be an unsigned 4-bit signal with scale 1")
         # CRC register after the data ID bytes (low, high): the constant prefix of every CRC of this message
         self.crc_seed = crc8(bytes((self.frame_id & 0xFF, self.frame_id >> 8))) ^ 0xFF
-        e2e = {self.counter_name, self.crc_name}
+        self.secured, self.auth_len = self._secured(where, msg)
+        e2e = {self.counter_name, self.crc_name, *(s.name for s in msg.signals
+                                                   if self.secured and s.name.endswith(_SECOC_SUFFIXES))}
         self.sigs = tuple(SignalInfo(s) for s in msg.signals if s.name not in e2e)
         self.sig_by_name = {s.name: s for s in self.sigs}
         for s in self.sigs:
@@ -192,8 +196,25 @@ class MessageInfo:
             out[name] = scaled(raw, kind, scale, offset, conv)
         return out, (x >> self.counter_start) & 0xF
 
+    def _secured(self, where: str, msg: Any) -> tuple[bool, int]:
+        """(whether the message is a secured PDU of the authenticated profile, its authentic bytes)."""
+        fv = [s for s in msg.signals if s.name.endswith("_Freshness")]
+        mac = [s for s in msg.signals if s.name.endswith("_MAC")]
+        if not fv and not mac:
+            return False, self.dlc
+        layout = [(s.start, s.length, s.byte_order, s.is_signed) for s in (*fv, *mac)]
+        want = [(8 * AUTHENTIC_BYTES, 8 * FV_BYTES, "little_endian", False),
+                (8 * (AUTHENTIC_BYTES + FV_BYTES), 8 * MAC_BYTES, "little_endian", False)]
+        if self.dlc != SECURED_BYTES or layout != want or self.crc_byte < 0:
+            raise DbcError(f"{where}: a secured PDU is {SECURED_BYTES} bytes with E2E, <P>_Freshness at bits "
+                           f"{want[0][0]}..{want[1][0] - 1} and <P>_MAC at {want[1][0]}..{8 * SECURED_BYTES - 1}"
+                           " (unsigned Intel)")
+        return True, AUTHENTIC_BYTES
+
     def crc_of(self, data: bytes | bytearray) -> int:
+        """The E2E CRC of a frame: over the data ID and the authentic bytes but the CRC byte."""
         k = self.crc_byte
+        data = data[:self.auth_len]
         return crc8(data[1:] if k == 0 else data[:k] + data[k + 1:], self.crc_seed)
 
     def check_values(self, values: Mapping[str, Any]) -> None:

@@ -112,14 +112,18 @@ def add_plant_args(p: argparse.ArgumentParser) -> None:
                    help="plant parameters YAML (default: config/plant.yaml)")
 
 
-def add_dbc_args(p: argparse.ArgumentParser) -> None:
-    """``--dbc FILE`` and ``--fd/--no-fd``: which DBC, hence which bus profile (resolve with
-    :func:`hil.canbus.codec.dbc_path`)."""
+def add_dbc_args(p: argparse.ArgumentParser, *, secoc: bool = False) -> None:
+    """``--dbc FILE`` and ``--fd/--no-fd`` (and with ``secoc`` ``--secoc-key FILE``): which DBC, hence which
+    bus profile (resolve with :func:`hil.canbus.codec.dbc_path`)."""
     p.add_argument("--dbc", metavar="FILE", default=None,
                    help="DBC file (default: dbc/hil_ev.dbc, or dbc/hil_ev_fd.dbc with --fd)")
     p.add_argument("--fd", action=argparse.BooleanOptionalAction, default=None,
                    help="the CAN FD profile: the same messages as CAN FD frames at the bit rates of "
                         "dbc/hil_ev_fd.dbc (default: classical CAN, or $HIL_CAN_FD=1)")
+    if secoc:
+        p.add_argument("--secoc-key", metavar="FILE", default=None,
+                       help="the authenticated profile (SecOC-style CMAC on CAN FD, dbc/hil_ev_fd_secoc.dbc) with "
+                            "the 128-bit AES key in FILE (32 hex digits); both daemons need the same key")
 
 
 def add_plugin_arg(p: argparse.ArgumentParser) -> None:

@@ -44,7 +44,8 @@ def _body(args: argparse.Namespace) -> int:
     faults = scenario.faults if scenario is not None else ()
     check_outputs(args)
     settings = CtrlSettings(bus=args.bus, faults=faults, lockstep=args.lockstep, fb_timeout_s=args.fb_timeout_ms / 1e3,
-                            duration_s=args.duration, cycle_s=1.0 / cfg.simulation.cycle_hz, dbc=str(dbc_path(args.dbc, args.fd)),
+                            duration_s=args.duration, cycle_s=1.0 / cfg.simulation.cycle_hz, dbc=str(dbc_path(args.dbc, args.fd, args.secoc_key is not None)),
+                            secoc_key=args.secoc_key,
                             rt=rt_from_args(args), outputs=outputs_from_args(args))
     return run_daemon(CtrlDaemon(controller, settings, Say("hil-ctrl", args.quiet)), "hil-ctrl")
 

@@ -9,6 +9,9 @@ Kinds:
            500 rpm for VCU_SpeedRequest); E2E alone cannot tell it from the genuine sender
   stale    replays the last frame it heard of --message again and again (a frozen counter)
 
+With --secoc-key FILE the rogue speaks the authenticated profile with the key in FILE (give it a wrong key: a
+node without the right one); spoof-valid then sends the genuine frame's freshness value + 1.
+
 Frame-level faults of the daemons' own traffic (drop, delay, corrupt, counter, silence) belong to the sender
 and are scenario events (README, "Faults"); this command adds the faults a third node can cause.
 Every loop is bounded by --duration and --count.
@@ -47,16 +50,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="spoof-valid: let N genuine frames of --message pass before answering them")
     p.add_argument("--set", action="append", default=[], metavar="SIGNAL=VALUE",
                    help="spoof-valid: a signal value the rogue frames carry (repeatable)")
-    add_dbc_args(p)
+    add_dbc_args(p, secoc=True)
     return p
 
 
 def _body(args: argparse.Namespace) -> int:
     from hil.canbus.bus import open_bus
-    from hil.canbus.codec import Codec, dbc_path
+    from hil.canbus.codec import dbc_path, open_codec
     from hil.errors import ConfigError
 
-    codec = Codec(dbc_path(args.dbc, args.fd))
+    codec = open_codec(dbc_path(args.dbc, args.fd, args.secoc_key is not None), args.secoc_key)
     if args.kind in ("spoof", "spoof-valid", "stale") and args.message not in codec.message_names:
         raise ConfigError(f"--message {args.message!r}: not in the DBC (known: {', '.join(codec.message_names)})")
     if args.kind == "spoof-valid":
@@ -100,7 +103,8 @@ def _body(args: argparse.Namespace) -> int:
                 msg.data[0] ^= 0xFF  # the CRC byte
             else:
                 assert stale is not None
-                msg = can.Message(arbitration_id=stale.arbitration_id, data=stale.data, is_extended_id=False)
+                msg = can.Message(arbitration_id=stale.arbitration_id, data=stale.data, is_extended_id=False,
+                                  is_fd=stale.is_fd, bitrate_switch=stale.bitrate_switch)
             try:
                 bus.send(msg, timeout=0.001)
                 sent += 1
@@ -140,6 +144,7 @@ def _spoof_valid(args: argparse.Namespace, codec) -> int:
     """Answer each genuine frame of --message with a rogue one: next counter, valid CRC, --set values."""
     from hil.canbus.bus import open_bus
     from hil.canbus.e2e import COUNTER_MODULO
+    from hil.canbus.secoc import AUTHENTIC_BYTES, FV_BYTES
 
     overrides = _overrides(args, codec)
     target, enc = codec.frame_id(args.message), codec.encoder(args.message)
@@ -161,6 +166,8 @@ def _spoof_valid(args: argparse.Namespace, codec) -> int:
             heard += 1
             if heard <= args.after:
                 continue
+            if codec.secured:  # the best a node without the key can do: the next freshness value
+                enc.next_fv = int.from_bytes(genuine.data[AUTHENTIC_BYTES:AUTHENTIC_BYTES + FV_BYTES], "little") + 1
             rogue = enc.encode({**decoded.values, **overrides}, counter=(decoded.counter + 1) % COUNTER_MODULO)
             try:
                 bus.send(rogue, timeout=0.001)

@@ -44,7 +44,8 @@ def _body(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     check_outputs(args, ("rrd", "can_log", "signals", "stats", "started_file"))
     settings = PlantSettings(bus=args.bus, lockstep=args.lockstep, cmd_timeout_s=args.cmd_timeout_ms / 1e3,
-                             resync_frames=args.resync_frames, wait_peer_s=args.wait_peer, dbc=str(dbc_path(args.dbc, args.fd)),
+                             resync_frames=args.resync_frames, wait_peer_s=args.wait_peer, dbc=str(dbc_path(args.dbc, args.fd, args.secoc_key is not None)),
+                             secoc_key=args.secoc_key,
                              started_file=args.started_file, rt=rt_from_args(args),
                              outputs=outputs_from_args(args))
     return run_daemon(PlantDaemon(cfg, scenario, settings, Say("hil-plant", args.quiet)), "hil-plant")

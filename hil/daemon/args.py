@@ -21,7 +21,7 @@ def add_common_daemon_args(p: Any, *, fifo_priority: int = 50) -> None:
     p.add_argument("--bus", required=True, metavar="SPEC",
                    help="CAN bus: vcan0 (socketcan), socketcan:can0, udp_multicast:239.74.163.2 (inside a "
                         "private netns), virtual:NAME, pcan:PCAN_USBBUS1, ... ('' = python-can's own config)")
-    add_dbc_args(p)
+    add_dbc_args(p, secoc=True)
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--realtime", dest="lockstep", action="store_false", default=False,
                       help="run on the wall clock, 1 kHz absolute deadlines (default)")

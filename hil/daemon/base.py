@@ -15,7 +15,7 @@ from typing import Any
 import can
 
 from hil.canbus.bus import open_bus
-from hil.canbus.codec import DEFAULT_DBC, Codec
+from hil.canbus.codec import DEFAULT_DBC, open_codec
 from hil.daemon.common import (DaemonOutputs, EventLog, RtChoice, Say, Stop, TxCounter, block_stop_signals,
                                install_stop_handlers, send)
 from hil.app.lifecycle import release_stop_signals
@@ -30,6 +30,7 @@ class DaemonSettings:
     bus: str
     lockstep: bool = False
     dbc: str | None = None
+    secoc_key: str | None = None  # the authenticated profile's key file
     rt: RtChoice = field(default_factory=RtChoice)
     outputs: DaemonOutputs = field(default_factory=DaemonOutputs)
 
@@ -43,7 +44,8 @@ class DaemonBase:
     def __init__(self, settings: DaemonSettings, say: Say) -> None:
         self.s = settings
         self.say = say
-        self.codec = Codec(settings.dbc or DEFAULT_DBC)
+        # freshness values from the clock in µs: a restarted sender is ahead of every frame it sent before
+        self.codec = open_codec(settings.dbc or DEFAULT_DBC, settings.secoc_key, int(time.time() * 1e6))
         self.tx = TxCounter(self.codec.profile)
         self.event = EventLog(say)
         self.bus: can.BusABC | None = None

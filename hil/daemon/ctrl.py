@@ -144,7 +144,8 @@ class CtrlDaemon(DaemonBase):
     def node_stats(self) -> dict[str, Any]:
         return {"controller": self.node.loop.controller.name, "loop_lateness_us": self.lateness.to_dict(),
                 "compute_us": self.compute.to_dict(), "rx_capped_cycles": self.rx_capped,
-                "own_id_frames_from_bus": getattr(self.bus, "own_id_foreign", 0), **self.node.stats()}
+                "own_id_frames_from_bus": getattr(self.bus, "own_id_foreign", 0),
+                "malformed_frames_from_bus": getattr(self.bus, "malformed", 0), **self.node.stats()}
 
     def summary(self, result: str) -> str:
         n = self.node

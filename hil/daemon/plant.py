@@ -186,7 +186,8 @@ class PlantDaemon(DaemonBase):
                 "round_trip_handled_us": self.round_trip_handled.to_dict(),
                 "frame_age_us": self.frame_age.to_dict(), "deadline_misses": loop.misses if loop else 0,
                 "rx_frames": self.rx_frames, "drain_capped_cycles": self.drain_capped,
-                "own_id_frames_from_bus": getattr(self.bus, "own_id_foreign", 0)}
+                "own_id_frames_from_bus": getattr(self.bus, "own_id_foreign", 0),
+                "malformed_frames_from_bus": getattr(self.bus, "malformed", 0)}
 
     def summary(self, result: str) -> str:
         rt = self.round_trip.to_dict()

@@ -133,7 +133,10 @@ class CtrlNode:
         (the command answering a valid feedback). This is the controller's one receive path. A second
         transmitter (one of the controller's own IDs from the bus, or two sequences on INV_Feedback or
         VCU_SpeedRequest: :mod:`hil.node.intrusion`) means FAULT with a zero command at once, and neither
-        message is acted on while the intrusion lasts."""
+        message is acted on while the intrusion lasts. The authenticated profile drops (and counts) a frame
+        without a valid MAC and a fresh freshness value first."""
+        if not self.tracker.authentic(msg):
+            return []
         own = self.own_ids.get(msg.arbitration_id) if not msg.is_extended_id else None
         if own is not None:
             return self._intrusion(self.intrusion.on_own_id(own, t, self.scenario_time(t)), t)
@@ -286,5 +289,5 @@ class CtrlNode:
             "faults_s": self.fault_times, "faults_applied": dict(self.faults.applied),
             "recoveries_s": self.recoveries,
             "events": self.events.to_list(),
-            **self.intrusion.stats(),
+            **self.intrusion.stats(), **self.tracker.secoc_stats(),
         }

@@ -124,7 +124,11 @@ class PlantNode:
         """Every received frame goes through here (arrival time ``t``): E2E verdict, stale echo, resync,
         latch. This is the plant's one receive path. A second transmitter (a frame with one of the
         plant's own IDs from the bus, or two sequences on MCU_CurrentCmd: :mod:`hil.node.intrusion`) puts
-        the plant in SAFE at once, and no command is acted on while the intrusion lasts."""
+        the plant in SAFE at once, and no command is acted on while the intrusion lasts. With the
+        authenticated profile a frame without a valid MAC and a fresh freshness value is counted and dropped
+        first (:mod:`hil.canbus.secoc`)."""
+        if not self.tracker.authentic(msg):
+            return CmdVerdict.REJECTED
         own = self.own_ids.get(msg.arbitration_id) if not msg.is_extended_id else None
         if own is not None:
             self._intrusion(self.intrusion.on_own_id(own, t), t)
@@ -288,7 +292,7 @@ class PlantNode:
             "safe_state_entries_s": self.safe_entries, "resumes_s": self.resumes,
             "safe_after_last_valid_command_s": self.safe_after_last_valid,
             "events": self.events.to_list(),
-            **self.intrusion.stats(),
+            **self.intrusion.stats(), **self.tracker.secoc_stats(),
         }
 
     def e2e_state(self, t: float) -> E2EState:

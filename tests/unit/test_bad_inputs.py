@@ -138,6 +138,8 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     out["header-only.rrd"].write_bytes(b"RRF2" + bytes(20))
     out["log"] = d / "ok.log"
     out["log"].write_text("(1.000000) vcan0 060#0000000000000000\n")
+    out["secoc.key"] = d / "secoc.key"
+    out["secoc.key"].write_text("00112233445566778899aabbccddeeff\n")
     return out
 
 
@@ -264,6 +266,16 @@ OTHER_CASES = [
     ("run-unknown-gain-set", "hil", ["run", "paper-load-step", "-c", "pi", "--gains", "nope"], "nope"),
     ("run-gains-file-missing", "hil", ["run", "paper-load-step", "-c", "pi", "--gains-file", "{dir}/g.yaml"],
      "g.yaml"),
+    # the authenticated profile: a key that is missing, not 128 bits, or with a DBC that is not the profile's
+    ("plant-secoc-key-missing", "hil-plant", ["--bus", "virtual:bad", "--secoc-key", "{dir}/k.key"], "k.key"),
+    ("ctrl-secoc-key-short", "hil-ctrl", ["--bus", "virtual:bad", "--secoc-key", "{log}"], "128-bit"),
+    ("plant-secoc-key-is-a-dir", "hil-plant", ["--bus", "virtual:bad", "--secoc-key", "{dir}"], "--secoc-key"),
+    ("fault-secoc-key-garbage", "hil", ["fault", "flood", "--bus", "virtual:bad", "--secoc-key", "{garbage.rrd}"],
+     "--secoc-key"),
+    ("plant-secoc-dbc-without-key", "hil-plant", ["--bus", "virtual:bad", "--dbc", str(REPO / "dbc" / "hil_ev_fd_secoc.dbc")],
+     "--secoc-key"),
+    ("ctrl-secoc-key-classical-dbc", "hil-ctrl", ["--bus", "virtual:bad", "--dbc", str(REPO / "dbc" / "hil_ev.dbc"),
+                                                  "--secoc-key", "{secoc.key}"], "not the authenticated profile"),
 ]
 
 

@@ -340,6 +340,33 @@ print("ok")
     assert r.stdout.strip() == "ok"
 
 
+def test_a_datagram_that_is_no_valid_frame_is_counted_and_dropped_in_a_child():
+    # a third node's 20-byte frame without the FD flag: python-can's udp_multicast cannot unpack it and raises
+    # from recv; the receiver counts it, drops it and goes on with the next frame
+    code = r"""
+import can
+from hil.canbus import netns
+from hil.canbus.bus import open_bus
+netns.enter_private_netns()
+a = open_bus("udp_multicast:239.74.163.2:43902", own_tx_ids={0x060})
+b = open_bus("udp_multicast:239.74.163.2:43902", own_tx_ids={0x050})
+try:
+    b.send(can.Message(arbitration_id=0x050, data=bytes(20), is_extended_id=False, check=False))
+    b.send(can.Message(arbitration_id=0x050, data=b"B", is_extended_id=False))
+    ra = a.recv(2.0)
+    assert (ra.arbitration_id, bytes(ra.data)) == (0x050, b"B"), ra
+    assert a.malformed == 1, a.malformed
+    b.send(can.Message(arbitration_id=0x050, data=bytes(20), is_extended_id=False, check=False))
+    assert a.recv(0.3) is None and a.malformed == 2
+    print("ok")
+finally:
+    a.shutdown()
+    b.shutdown()
+"""
+    r = run_py(code)
+    assert (r.returncode, r.stdout.strip()) == (0, "ok"), r.stderr
+
+
 def test_enter_private_netns_failure_is_bus_error_in_a_child():
     code = r"""
 import ctypes, errno
