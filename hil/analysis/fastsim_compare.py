@@ -82,7 +82,9 @@ def compare(ours: dict[str, Any], ledger_check: dict[str, Any], theirs: dict[str
         ("wheels (net tractive)", ours["wheel_wh"], theirs["wheel"],
          "the same road load; we follow the trace with a driver robot (within the band), FASTSim meets it "
          "at 1 s steps"),
-        ("  of which aero", ours["road_wh"]["aero"], theirs["aero"], "0.5 rho Cd A v^3 on each side's speed"),
+        ("  of which aero", ours["road_wh"]["aero"], theirs["aero"],
+         "0.5 rho Cd A v^3 on each side's speed; FASTSim's drag power is ~2.3 % below it at its own speeds and "
+         "stated rho (measured on its history, not traced further)"),
         ("  of which rolling", ours["road_wh"]["rolling"], theirs["rolling"], "Cr m g v on each side's speed"),
         ("gear / transmission loss", lo["gear"], theirs["transmission"],
          f"our gear eta {gear_eta:g} both ways; FASTSim's Zoe transmission 0.92"),
