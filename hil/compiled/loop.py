@@ -50,6 +50,9 @@ SF_OFFSET, SF_NOISE, SF_STUCK = 0, 1, 2
 # hil.compiled)
 N_PLANT_FIELDS = 14
 N_CTRL_FIELDS = 7
+# rows of the controller's envelope-limit memo (powers of two): few for a short run (allocating costs),
+# more for a long one (a drive cycle revisits the speeds it passed before)
+LIMIT_MEMO_SHORT, LIMIT_MEMO_LONG, LONG_RUN_CYCLES = 4096, 65536, 100_000
 # status: OK, or OUT_OF_RANGE + the quantiser row of the value that left its DBC range
 OK, OUT_OF_RANGE = 0, 1
 
@@ -92,10 +95,25 @@ def law_limits(law: np.ndarray, speed_rpm: float) -> tuple[float, float]:
 
 
 @njit(cache=True)
-def control_step(law: np.ndarray, cs: np.ndarray, speed_ref: float, speed: float, iq: float) -> tuple:
+def cached_limits(law: np.ndarray, speed_rpm: float, memo: np.ndarray) -> tuple[float, float]:
+    """:func:`law_limits` remembered per measured speed: a run's nominal machine is fixed and the measured
+    speed takes few values (the DBC's 0.0625 rpm steps), so most cycles find their (lo, hi) here; a pure
+    function's memo gives the same bits. ``memo`` rows: (speed, lo, hi), NaN where empty; direct-mapped by
+    the speed's step count. Zero is not remembered (-0.0 == 0.0 as keys)."""
+    row = memo[int(speed_rpm * 16.0) & (memo.shape[0] - 1)]
+    if row[0] == speed_rpm and speed_rpm != 0.0:
+        return row[1], row[2]
+    lo, hi = law_limits(law, speed_rpm)
+    row[0], row[1], row[2] = speed_rpm, lo, hi
+    return lo, hi
+
+
+@njit(cache=True)
+def control_step(law: np.ndarray, cs: np.ndarray, speed_ref: float, speed: float, iq: float,
+                 memo: np.ndarray) -> tuple:
     """The controller's step on the quantised feedback; ``cs`` = [integrator or sigma, w_hat, d_hat].
     Returns (iq*, d_hat [N*m], s)."""
-    lo, hi = law_limits(law, speed)
+    lo, hi = cached_limits(law, speed, memo)
     if int(law[L_KIND]) == LAW_PI:
         iq_ref, cs[0] = pi_law(law[L_KP], law[L_KI], law[L_TS], lo, hi, cs[0], speed_ref, speed)
         return iq_ref, 0.0, 0.0
@@ -125,6 +143,7 @@ def run_lockstep(machine: np.ndarray, drive: np.ndarray, load_rec: np.ndarray, x
     n_ev = ev_k.shape[0]
     i_ev = 0
     u = np.zeros(NU)
+    memo = np.full((LIMIT_MEMO_LONG if n > LONG_RUN_CYCLES else LIMIT_MEMO_SHORT, 3), np.nan)
     for k in range(n):
         if k % vcu_period == 0:  # VCU_SpeedRequest
             speed_ref_c, ok = quantise(ref[k], q, Q_REQ_SPEED)
@@ -140,7 +159,7 @@ def run_lockstep(machine: np.ndarray, drive: np.ndarray, load_rec: np.ndarray, x
             return k, OUT_OF_RANGE + (Q_FB_SPEED if not ok1 else (Q_FB_IQ if not ok2 else Q_FB_ID))
         if k == 0:  # the controller node's first feedback: bumpless reset from the measured speed
             cs[1] = fb_speed * RAD_S_PER_RPM
-        iq_ref, d_hat_nm, s = control_step(law, cs, speed_ref_c, fb_speed, fb_iq)
+        iq_ref, d_hat_nm, s = control_step(law, cs, speed_ref_c, fb_speed, fb_iq, memo)
         ctrl_rows[k, 0] = k
         ctrl_rows[k, 1] = speed_ref_c
         ctrl_rows[k, 2] = fb_speed

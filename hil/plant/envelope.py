@@ -128,7 +128,24 @@ def _mtpa_point(t_abs, sign, imax, ld, lq, flux, pp):  # noqa: ANN001, ANN201
 
 @njit(cache=True)
 def current_refs(t_ref, we, v, imax, rs, ld, lq, flux, pp):  # noqa: ANN001, ANN201
-    """(id*, iq*) that give the torque t_ref at we inside the envelope (its edge if t_ref is beyond it)."""
+    """(id*, iq*) that give the torque t_ref at we inside the envelope (its edge if t_ref is beyond it).
+
+    The same numbers as :func:`current_refs_searched`, without its search for the envelope's edge where the
+    request is below the edge torque at id = 0 (the search's first point, so below its result too) and
+    its MTPA point is inside the voltage limit: the search's result is not used then."""
+    sign = 1.0 if t_ref >= 0.0 else -1.0
+    t_abs = abs(t_ref)
+    if t_abs < _edge_torque(0.0, sign, we, v, imax, rs, ld, lq, flux, pp):
+        i_d, iq = _mtpa_point(t_abs, sign, imax, ld, lq, flux, pp)
+        lo, hi, ok = iq_voltage_bounds(i_d, we, v, rs, ld, lq, flux)
+        if ok and lo <= iq <= hi:
+            return i_d, iq
+    return current_refs_searched(t_ref, we, v, imax, rs, ld, lq, flux, pp)
+
+
+@njit(cache=True)
+def current_refs_searched(t_ref, we, v, imax, rs, ld, lq, flux, pp):  # noqa: ANN001, ANN201
+    """:func:`current_refs` by the envelope's edge first (the reference its shortcut is tested against)."""
     sign = 1.0 if t_ref >= 0.0 else -1.0
     t_abs = abs(t_ref)
     t_max, id_max = max_torque(sign, we, v, imax, rs, ld, lq, flux, pp)
