@@ -3,7 +3,8 @@
 
 Runs hil.app.sim.simulate on a cycle scenario built from config/scenarios/cycle-wltc.yaml with the class
 fixed to wltc_class3b, with the DBC quantisation, ``--repeat`` times after one warm-up, and prints the median
-and the spread with the load average beside them.
+and the spread of the wall time, the median CPU time (what a quiet machine's wall time would be), which path
+ran (compiled or the Python nodes, and why), with the load average beside them.
 
 Usage: .venv/bin/python tools/bench_wltc.py [--repeat 3] [--controller smc-smdo] [--cycle wltc_class3b]
 """
@@ -40,17 +41,22 @@ def main(argv: list[str] | None = None) -> int:
     q = Quantisers.from_dbc()
     warm = Scenario.model_validate({**sc.model_dump(), "duration_s": 5.0})
     simulate(warm, args.controller, gains, cfg, q)
-    walls = []
+    from hil.compiled import simulate_or_reason
+
+    why = simulate_or_reason(warm, args.controller, gains, cfg, dbc=q.codec.path)[1]
+    path = "compiled path" if why is None else f"Python nodes ({why})"
+    walls, cpus = [], []
     for _ in range(args.repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         simulate(sc, args.controller, gains, cfg, q)
         walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
     load = " ".join(Path("/proc/loadavg").read_text().split()[:3]) if Path("/proc/loadavg").exists() else "?"
     med = statistics.median(walls)
-    print(f"bench_wltc: {sc.name} ({cycle.duration_s:.0f} s) with {args.controller}: median wall {med:.1f} s "
-          f"over {args.repeat} (min {min(walls):.1f}, max {max(walls):.1f}); {cycle.duration_s / med:.0f}x real "
-          f"time; target <= 10 s: {'met' if med <= 10.0 else 'NOT met'}; load average {load} on "
-          f"{os.cpu_count()} CPUs")
+    print(f"bench_wltc: {sc.name} ({cycle.duration_s:.0f} s) with {args.controller} on the {path}: median wall "
+          f"{med:.1f} s over {args.repeat} (min {min(walls):.1f}, max {max(walls):.1f}), CPU {statistics.median(cpus):.1f} s;"
+          f" {cycle.duration_s / med:.0f}x real time; target <= 10 s wall: {'met' if med <= 10.0 else 'NOT met'}; "
+          f"load average {load} on {os.cpu_count()} CPUs")
     return 0
 
 
