@@ -14,6 +14,7 @@ from typing import Any
 
 import can
 
+from hil.canbus.bus import MAX_RX_PER_CYCLE
 from hil.config import FaultEvent
 from hil.control.base import SpeedController
 from hil.daemon.base import DaemonBase, DaemonSettings
@@ -22,7 +23,6 @@ from hil.daemon.lockstep import DONE_ID, HELLO, STEP_ID, handshake_cycle, handsh
 from hil.node.ctrl import CtrlNode
 from hil.realtime.stats import LatencyStats
 
-MAX_RX_PER_CYCLE = 64  # frames handled at most per cycle; a flood beyond it waits (bounded work per cycle)
 
 CTRL_SIGNALS = (
     "observer/d_hat_nm", "observer/sliding",
@@ -144,7 +144,8 @@ class CtrlDaemon(DaemonBase):
     def node_stats(self) -> dict[str, Any]:
         return {"controller": self.node.loop.controller.name, "loop_lateness_us": self.lateness.to_dict(),
                 "compute_us": self.compute.to_dict(), "rx_capped_cycles": self.rx_capped,
-                "own_id_frames_from_bus": getattr(self.bus, "own_id_foreign", 0), **self.node.stats()}
+                "own_id_frames_from_bus": getattr(self.bus, "own_id_foreign", 0),
+                "malformed_frames_from_bus": getattr(self.bus, "malformed", 0), **self.node.stats()}
 
     def summary(self, result: str) -> str:
         n = self.node
