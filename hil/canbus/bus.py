@@ -18,6 +18,7 @@ import ipaddress
 import logging
 import os
 import socket
+import struct
 import time
 from collections import deque
 from collections.abc import Iterable
@@ -39,6 +40,7 @@ DEFAULT_MULTICAST_GROUP = "239.74.163.2"
 #: frames a daemon handles at most per cycle (the plant between waking and its tick, hil-ctrl per cycle); a
 #: flood beyond it waits for the next cycle, so rogue traffic cannot delay a safe-state check (issue 11)
 MAX_RX_PER_CYCLE = 64
+_SO_MEMINFO, _SK_MEMINFO_VARS, _SK_MEMINFO_DROPS = 55, 9, 8  # linux/sock_diag.h
 _ALLOW_ENV = "HIL_ALLOW_MULTICAST"
 _SYSFS_NET = Path("/sys/class/net")
 
@@ -263,6 +265,21 @@ class FilteredBus(can.BusABC):
 
     def fileno(self) -> int:
         return self.inner.fileno()
+
+    def kernel_drops(self) -> int | None:
+        """Frames the kernel dropped for this node's socket because its receive queue was full (SO_MEMINFO's
+        drop count: a flood the process never saw), or None where the transport has no such socket."""
+        try:
+            fd = self.inner.fileno()
+            if fd < 0:
+                return None
+            with socket.fromfd(fd, socket.AF_INET, socket.SOCK_DGRAM) as s:  # a duplicate of the descriptor
+                raw = s.getsockopt(socket.SOL_SOCKET, _SO_MEMINFO, 4 * _SK_MEMINFO_VARS)
+        except (OSError, NotImplementedError, AttributeError, ValueError):
+            return None
+        if len(raw) < 4 * (_SK_MEMINFO_DROPS + 1):
+            return None
+        return struct.unpack_from("I", raw, 4 * _SK_MEMINFO_DROPS)[0]
 
     def flush_tx_buffer(self) -> None:
         self.inner.flush_tx_buffer()

@@ -20,7 +20,7 @@ from hil.daemon.common import (DaemonOutputs, EventLog, RtChoice, Say, Stop, TxC
                                install_stop_handlers, send)
 from hil.app.lifecycle import release_stop_signals
 from hil.daemon.outputs import finish_outputs, open_outputs
-from hil.errors import BusError, PeerLostError
+from hil.errors import BusError, PeerLostError, RecordingError
 
 
 @dataclass
@@ -55,6 +55,8 @@ class DaemonBase:
         self.t_start = 0.0
         self.rx_frames = 0
         self.output_errors: list[str] = []  # outputs that could not be written (exit code 2)
+        self.opened_errors: list[str] = []  # outputs that could not be opened
+        self.kernel_drops: int | None = None  # frames the kernel dropped for our socket (full receive queue)
 
     # ------------------------------------------------------------------------------------------ edges
     def _open(self, tx_ids: frozenset[int], signals: tuple[str, ...], *, blueprint: bool) -> None:
@@ -126,6 +128,10 @@ class DaemonBase:
         except BusError:
             result = "bus error"
             raise
+        except RecordingError as exc:  # an output that cannot even be opened (a full disk)
+            result = "output error"
+            self.opened_errors.append(str(exc))
+            raise
         finally:
             block_stop_signals()
             self._finish(result)
@@ -165,8 +171,10 @@ class DaemonBase:
 
     def _finish(self, result: str) -> None:
         self.forward_events(self.node)
+        drops = getattr(self.bus, "kernel_drops", None)  # read before the bus is shut down
+        self.kernel_drops = drops() if drops is not None else None
         errors = self.output_errors = finish_outputs(self.s.outputs, self.record(), self.rec, self.log, self.bus,
-                                                     self.rt_report, lambda: self.stats(result))
+                                                     self.rt_report, lambda: self.stats(result), self.opened_errors)
         if not self.t_start:  # never got going (bus or peer problem): the error line says it all
             return
         self.say(self.summary(result))

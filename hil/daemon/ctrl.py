@@ -22,6 +22,7 @@ from hil.daemon.common import PeakHold, Say
 from hil.daemon.lockstep import DONE_ID, HELLO, STEP_ID, handshake_cycle, handshake_frame
 from hil.node.ctrl import CtrlNode
 from hil.realtime.stats import LatencyStats
+from hil.record.spool import RowSpool
 
 
 CTRL_SIGNALS = (
@@ -47,7 +48,7 @@ class CtrlDaemon(DaemonBase):
         super().__init__(settings, say)
         self.s: CtrlSettings = settings
         self.node = CtrlNode(controller, self.codec, fb_timeout_s=settings.fb_timeout_s, cycle_s=settings.cycle_s,
-                             faults=settings.faults)
+                             faults=settings.faults, record_store=RowSpool)  # streamed to disk: flat memory
         self.lateness, self.compute = LatencyStats(), LatencyStats()
         self.timing_peaks = PeakHold(2)  # lateness, compute
         self.t0 = 0.0
@@ -145,7 +146,8 @@ class CtrlDaemon(DaemonBase):
         return {"controller": self.node.loop.controller.name, "loop_lateness_us": self.lateness.to_dict(),
                 "compute_us": self.compute.to_dict(), "rx_capped_cycles": self.rx_capped,
                 "own_id_frames_from_bus": getattr(self.bus, "own_id_foreign", 0),
-                "malformed_frames_from_bus": getattr(self.bus, "malformed", 0), **self.node.stats()}
+                "malformed_frames_from_bus": getattr(self.bus, "malformed", 0),
+                "kernel_dropped_frames": self.kernel_drops, **self.node.stats()}
 
     def summary(self, result: str) -> str:
         n = self.node

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -30,19 +30,25 @@ def open_outputs(out: DaemonOutputs, signals: tuple[str, ...], *, blueprint: boo
         from hil.record.recorder_proc import RecorderProcess
         from hil.record.layout import SLOW_GROUPS
 
-        rec = RecorderProcess(signals=signals, recording_id=out.recording_id or str(uuid.uuid4()),
-                              rrd_path=out.rrd, connect=out.rerun_connect, blueprint=blueprint,
-                              decimation=SLOW_GROUPS)
+        try:
+            rec = RecorderProcess(signals=signals, recording_id=out.recording_id or str(uuid.uuid4()),
+                                  rrd_path=out.rrd, connect=out.rerun_connect, blueprint=blueprint,
+                                  decimation=SLOW_GROUPS)
+        except BaseException:
+            if log is not None:
+                log.close()
+            raise
     return rec, log
 
 
 def finish_outputs(out: DaemonOutputs, record: dict[str, Any], rec: Any, log: Any, bus: can.BusABC | None,
-                   rt_report: Any, stats: Callable[[], dict[str, Any]]) -> list[str]:
+                   rt_report: Any, stats: Callable[[], dict[str, Any]], opened: Sequence[str] = ()) -> list[str]:
     """A daemon's last act: release the RT set-up, save and close everything, write the stats JSON.
-    Returns what could not be written (also in the stats as ``output_errors``)."""
+    Returns what could not be written (also in the stats as ``output_errors``), after ``opened``: what
+    could not even be opened."""
     if rt_report is not None:
         rt_report.release()
-    errors = close_outputs(out, record, rec, log, bus)
+    errors = [*opened, *close_outputs(out, record, rec, log, bus)]
     data = stats()
     if errors:
         data["output_errors"] = errors

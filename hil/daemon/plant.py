@@ -24,6 +24,7 @@ from hil.daemon.lockstep import DONE_ID, HELLO, STEP_ID, await_done, handshake_c
 from hil.node.plant import CmdVerdict, PlantNode
 from hil.realtime.clock import DeadlineLoop, MonotonicClock
 from hil.realtime.stats import LatencyStats
+from hil.record.spool import RowSpool
 
 
 PLANT_SIGNALS = (
@@ -59,7 +60,7 @@ class PlantDaemon(DaemonBase):
         self.s: PlantSettings = settings
         self.scenario = scenario
         self.node = PlantNode(cfg, scenario, self.codec, cmd_timeout_s=settings.cmd_timeout_s,
-                              resync_frames=settings.resync_frames)
+                              resync_frames=settings.resync_frames, record_store=RowSpool)  # flat memory
         PlantNode(cfg, scenario, self.codec).advance(0)  # load the numba kernel now (~0.2 s), not in cycle 0
         self.loop: DeadlineLoop | None = None
         self.round_trip, self.round_trip_handled, self.frame_age = LatencyStats(), LatencyStats(), LatencyStats()
@@ -187,7 +188,8 @@ class PlantDaemon(DaemonBase):
                 "frame_age_us": self.frame_age.to_dict(), "deadline_misses": loop.misses if loop else 0,
                 "rx_frames": self.rx_frames, "drain_capped_cycles": self.drain_capped,
                 "own_id_frames_from_bus": getattr(self.bus, "own_id_foreign", 0),
-                "malformed_frames_from_bus": getattr(self.bus, "malformed", 0)}
+                "malformed_frames_from_bus": getattr(self.bus, "malformed", 0),
+                "kernel_dropped_frames": self.kernel_drops}
 
     def summary(self, result: str) -> str:
         rt = self.round_trip.to_dict()

@@ -84,8 +84,8 @@ class CtrlNode:
 
     def __init__(self, controller: SpeedController, codec: Codec | None = None, *, fb_timeout_s: float = 0.005,
                  cycle_s: float = 0.001, lockstep: bool = False, faults: tuple[FaultEvent, ...] = (),
-                 capacity: int = 3_600_000) -> None:
-        self.loop = SpeedLoop(controller, capacity=capacity)
+                 capacity: int = 3_600_000, record_store: Any = None) -> None:
+        self.loop = SpeedLoop(controller, capacity=capacity, record_store=record_store)  # see SpeedLoop
         self.codec = codec if codec is not None else Codec()
         self.fb_timeout_s = fb_timeout_s
         self.cycle_s = cycle_s

@@ -69,8 +69,8 @@ class PlantNode:
     """One plant: model + receive supervision + transmit path + schedule; no sockets, no clock."""
 
     def __init__(self, cfg: PlantConfig, scenario: Scenario, codec: Codec | None = None, *,
-                 cmd_timeout_s: float = 0.005, resync_frames: int = 3) -> None:
-        self.model = PlantModel(cfg, scenario)
+                 cmd_timeout_s: float = 0.005, resync_frames: int = 3, record_store: Any = None) -> None:
+        self.model = PlantModel(cfg, scenario, record_store)  # record_store: see PlantModel
         self.codec = codec if codec is not None else Codec()
         self.cmd_timeout_s = cmd_timeout_s
         self.resync_frames = resync_frames

@@ -9,6 +9,8 @@ owns one and decides what gets latched; one model of time serves every transport
 
 from __future__ import annotations
 
+from typing import Any
+
 from dataclasses import dataclass, field
 from enum import IntEnum
 
@@ -41,7 +43,7 @@ class SensorFaults:
 class PlantModel:
     """Plant + scenario schedule + latched command + record; no sockets, no clock, no frames."""
 
-    def __init__(self, cfg: PlantConfig, scenario: Scenario) -> None:
+    def __init__(self, cfg: PlantConfig, scenario: Scenario, record_store: Any = None) -> None:
         self.cfg = cfg
         self.scenario = scenario
         self.plant = Plant(cfg, scenario.load, scenario.load_params)
@@ -53,9 +55,12 @@ class PlantModel:
         self.sensor = SensorFaults()
         self.sensor_faults = tuple(e for e in scenario.faults if e.kind in SENSOR_FAULTS)
         n = self.schedule.n_cycles
-        # one row per cycle (written in one assignment); ``record`` holds column views of it
-        self._rows = np.zeros((n, len(RECORD_FIELDS)))
-        self.record = {name: self._rows[:, i] for i, name in enumerate(RECORD_FIELDS)}
+        # one row per cycle (written in one assignment); ``record`` holds column views of it. A
+        # ``record_store(fields)`` (the daemons: hil.record.spool.RowSpool) keeps it instead: bounded memory
+        self._spool = record_store(RECORD_FIELDS) if record_store is not None else None
+        self._rows = np.zeros((0 if self._spool is not None else n, len(RECORD_FIELDS)))
+        self.record = self._spool.record if self._spool is not None else {
+            name: self._rows[:, i] for i, name in enumerate(RECORD_FIELDS)}
         self.k = 0
 
     @property
@@ -122,12 +127,18 @@ class PlantModel:
         p.step_cycle(self.iq_cmd, self.id_cmd, enabled, sched.load_torque_nm[k], sched.grade_pct[k])
         load = x[X_TL]
         # the order of RECORD_FIELDS
-        self._rows[k] = (sched.t[k], speed, sched.speed_ref_rpm[k], iq, i_d,
-                         self.iq_cmd if enabled else 0.0, self.id_cmd if enabled else 0.0,
-                         x[X_TE], load, load + p.friction * x[X_W], p.vehicle_speed_kmh, sched.grade_pct[k],
-                         float(self.state), x[X_VLIM])
+        row = (sched.t[k], speed, sched.speed_ref_rpm[k], iq, i_d,
+               self.iq_cmd if enabled else 0.0, self.id_cmd if enabled else 0.0,
+               x[X_TE], load, load + p.friction * x[X_W], p.vehicle_speed_kmh, sched.grade_pct[k],
+               float(self.state), x[X_VLIM])
+        if self._spool is None:
+            self._rows[k] = row
+        else:
+            self._spool.put(k, row)
         self.k = k + 1
 
     def trimmed_record(self) -> dict[str, np.ndarray]:
         """The record up to the last advanced cycle (a run can stop early)."""
+        if self._spool is not None:
+            return self._spool.trimmed(self.k)
         return {name: arr[: self.k].copy() for name, arr in self.record.items()}

@@ -10,6 +10,8 @@ speed (a bumpless restart).
 
 from __future__ import annotations
 
+from typing import Any
+
 from enum import IntEnum
 
 import numpy as np
@@ -26,7 +28,7 @@ class ControllerState(IntEnum):
 
 
 class SpeedLoop:
-    def __init__(self, controller: SpeedController, *, capacity: int = 3_600_000) -> None:
+    def __init__(self, controller: SpeedController, *, capacity: int = 3_600_000, record_store: Any = None) -> None:
         self.controller = controller
         self.speed_ref_rpm = 0.0
         self.enabled = False
@@ -35,6 +37,8 @@ class SpeedLoop:
         self.last_sliding = 0.0
         self.capacity = capacity
         self.record = {name: np.zeros(min(capacity, 4096)) for name in CTRL_RECORD_FIELDS}
+        # ``record_store(fields)`` (the daemons: hil.record.spool.RowSpool): bounded memory instead
+        self._spool = record_store(CTRL_RECORD_FIELDS) if record_store is not None else None
         self.n = 0
 
     def on_speed_request(self, values: dict[str, float]) -> None:
@@ -60,6 +64,11 @@ class SpeedLoop:
         return {"CurrentCmd_IqRef": 0.0, "CurrentCmd_IdRef": 0.0, "CurrentCmd_Enable": 0}
 
     def _record(self, k: int, speed: float, iq_ref: float, d_hat: float, sliding: float) -> None:
+        if self._spool is not None:
+            if self.n < self.capacity:  # the order of CTRL_RECORD_FIELDS
+                self._spool.put(self.n, (k, self.speed_ref_rpm, speed, iq_ref, d_hat, sliding, float(self.state)))
+                self.n += 1
+            return
         if self.n >= len(self.record["k"]):
             if self.n >= self.capacity:
                 return
@@ -80,4 +89,6 @@ class SpeedLoop:
         self.n = i + 1
 
     def trimmed_record(self) -> dict[str, np.ndarray]:
+        if self._spool is not None:
+            return self._spool.trimmed(self.n)
         return {name: arr[: self.n].copy() for name, arr in self.record.items()}

@@ -57,7 +57,9 @@ class LatencyStats:
         if capacity < 0:
             raise ValueError(f"capacity must be >= 0, got {capacity}")
         self.capacity = capacity
+        # touched now (numpy maps pages lazily): memory is spent at start-up, not growing during a run
         self._buf = np.empty(capacity, dtype=np.float64)
+        self._buf.fill(0.0)
         self._hist = [0] * _NBUCKETS  # a list: an item increment costs ~30 ns, a numpy one ~200 ns
         self.reset()
 

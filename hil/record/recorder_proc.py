@@ -87,8 +87,9 @@ class RecorderProcess:
         deadline = time.monotonic() + 60.0
         while self._hdr[2] == 0:
             if not self._proc.is_alive():
-                raise RecordingError(f"{rrd_path}: the recorder process failed to start "
-                                     f"(exit code {self._proc.exitcode})")
+                said = self._outcome.recv() if self._outcome.poll(1.0) else None
+                raise RecordingError(said or f"{rrd_path}: the recorder process failed to start "
+                                            f"(exit code {self._proc.exitcode})")
             if time.monotonic() > deadline:
                 raise RecordingError(f"{rrd_path or 'viewer stream'}: the recorder process did not start "
                                      "within 60 s")
@@ -168,8 +169,18 @@ def _child_main(shm_name: str, signals: tuple[str, ...], capacity: int, recordin
     width = len(signals) + 1
     hdr = np.ndarray((_HDR,), dtype=np.int64, buffer=shm.buf)
     ring = np.ndarray((capacity, width), dtype=np.float64, buffer=shm.buf, offset=8 * _HDR)
-    rec = Recorder(signals=signals, recording_id=recording_id, rrd_path=Path(rrd_path) if rrd_path else None,
-                   connect=connect, blueprint=blueprint, decimation=decimation)
+    try:
+        rec = Recorder(signals=signals, recording_id=recording_id, rrd_path=Path(rrd_path) if rrd_path else None,
+                       connect=connect, blueprint=blueprint, decimation=decimation)
+    except RecordingError as exc:  # e.g. a full disk: said to the parent, no traceback
+        if rrd_path is not None:
+            remove_partial(Path(rrd_path))
+        if outcome is not None:
+            outcome.send(str(exc))
+            outcome.close()
+        del hdr, ring
+        shm.close()
+        os._exit(3)  # rerun's threads may still wait on the sink: do not join them at exit
     hdr[2] = 1
     done = 0
     try:

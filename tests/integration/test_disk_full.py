@@ -96,8 +96,6 @@ def test_a_read_only_out_is_refused_before_any_work(command, tmp_path) -> None:
 
 @pytest.mark.bus
 @pytest.mark.timeout(240)
-@pytest.mark.xfail(run=False, reason="open bug (issue 11): with a 48k disk the plant's Rerun recorder cannot start "
-                   "and hil-plant hangs instead of exiting 2; not run until fixed")
 def test_plant_recording_on_a_full_disk_is_an_output_error_not_a_success(bus_spec, daemons, tmp_path) -> None:
     """hil-plant --rrd on a full disk: exit 2, ``output_errors`` names the file, no corrupt .rrd is left."""
     stats = tmp_path / "plant.json"

@@ -25,10 +25,14 @@ from hil.record.telemetry.viewer import _YIELD_S, _parse_connect, _ViewerLink
 log = logging.getLogger("hil.record.telemetry")
 
 _CLOSE_FLUSH_TIMEOUT_S = 10.0
+#: how long opening a recording's file sink may take: on a disk that is full from the start, rerun's
+#: ``set_sinks`` never returns (its first write fails and it waits for a flush that cannot happen)
+_OPEN_TIMEOUT_S = 20.0
 
 
-def _in_background_thread(fn, *args):
-    """Run ``fn(*args)`` in a fresh SCHED_OTHER thread and return its result (threads rerun spawns inherit it)."""
+def _in_background_thread(fn, *args, timeout_s: float | None = None):
+    """Run ``fn(*args)`` in a fresh SCHED_OTHER thread and return its result (threads rerun spawns inherit it);
+    TimeoutError if it has not returned after ``timeout_s`` (the thread is left behind: a daemon thread)."""
     box: dict[str, object] = {}
 
     def run() -> None:
@@ -40,10 +44,25 @@ def _in_background_thread(fn, *args):
 
     th = threading.Thread(target=run, name="hil-telemetry-setup", daemon=True)
     th.start()
-    th.join()
+    th.join(timeout_s)
+    if th.is_alive():
+        raise TimeoutError
     if "error" in box:
         raise box["error"]  # type: ignore[misc]
     return box.get("result")
+
+
+def _space_left(directory: Path) -> str:
+    """Why a file sink would not open: a full disk, named, or the time it waited."""
+    import os
+
+    try:
+        st = os.statvfs(directory)
+        if st.f_bavail * st.f_frsize < (1 << 20):
+            return f"no space left on the device ({st.f_bavail * st.f_frsize // 1024} KiB free)"
+    except OSError:
+        pass
+    return f"the file sink did not open within {_OPEN_TIMEOUT_S:g} s"
 
 
 _LIVE: weakref.WeakSet[Recorder] = weakref.WeakSet()
@@ -154,7 +173,10 @@ class Recorder(contextlib.AbstractContextManager):
                 pass
         except OSError as e:
             raise RecordingError(f"{self.rrd_path}: cannot write recording: {e.strerror or e}") from e
-        return _in_background_thread(self._open_file_stream, blueprint)
+        try:
+            return _in_background_thread(self._open_file_stream, blueprint, timeout_s=_OPEN_TIMEOUT_S)
+        except TimeoutError:
+            raise RecordingError(f"{self.rrd_path}: cannot write recording: {_space_left(parent)}") from None
 
     def _open_file_stream(self, blueprint: bool) -> rr.RecordingStream:
         stream = rr.RecordingStream(self.application_id, recording_id=self.recording_id)
