@@ -40,6 +40,10 @@ DEFAULT_MULTICAST_GROUP = "239.74.163.2"
 #: frames a daemon handles at most per cycle (the plant between waking and its tick, hil-ctrl per cycle); a
 #: flood beyond it waits for the next cycle, so rogue traffic cannot delay a safe-state check (issue 11)
 MAX_RX_PER_CYCLE = 64
+#: and for at most this share of a cycle (the plant's pre-tick drain: wall time; hil-ctrl: CPU time): 64 frames
+#: can take longer than a cycle, and hil-ctrl (one priority above the plant on the same CPU) handling them back
+#: to back would starve the plant
+RX_BUDGET_CYCLES = 0.25
 _SO_MEMINFO, _SK_MEMINFO_VARS, _SK_MEMINFO_DROPS = 55, 9, 8  # linux/sock_diag.h
 _ALLOW_ENV = "HIL_ALLOW_MULTICAST"
 _SYSFS_NET = Path("/sys/class/net")

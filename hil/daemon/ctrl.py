@@ -14,7 +14,7 @@ from typing import Any
 
 import can
 
-from hil.canbus.bus import MAX_RX_PER_CYCLE
+from hil.canbus.bus import MAX_RX_PER_CYCLE, RX_BUDGET_CYCLES
 from hil.config import FaultEvent
 from hil.control.base import SpeedController
 from hil.daemon.base import DaemonBase, DaemonSettings
@@ -98,14 +98,16 @@ class CtrlDaemon(DaemonBase):
         assert self.bus is not None
         bus, node, cycle = self.bus, self.node, self.s.cycle_s
         end = None if self.s.duration_s is None else self.s.duration_s
-        window_end, handled = 0.0, 0
+        window_end, handled, busy = 0.0, 0, 0.0  # busy: CPU time spent on frames in this cycle
         while end is None or self._now() < end:
             now = self._now()
             if now >= window_end:
-                window_end, handled = now + cycle, 0
-            if handled >= MAX_RX_PER_CYCLE:  # a flood: sleep out the cycle so no lower-priority task (the
-                self.rx_capped += 1  # plant's safety reaction on this CPU) is starved; the rest waits
-                time.sleep(max(0.0, window_end - now))
+                window_end, handled, busy = now + cycle, 0, 0.0
+            if handled >= MAX_RX_PER_CYCLE or busy > RX_BUDGET_CYCLES * cycle:
+                # a flood: sleep out the cycle (at least the rest of the budget's share of one) so no
+                # lower-priority task (the plant's safety reaction on this CPU) is starved; the rest waits
+                self.rx_capped += 1
+                time.sleep(max((1.0 - RX_BUDGET_CYCLES) * cycle, window_end - now))
                 self._tick(self._now())
                 continue
             due = node.next_due()
@@ -113,7 +115,9 @@ class CtrlDaemon(DaemonBase):
             msg = bus.recv(wait)
             if msg is not None:
                 handled += 1
+                c0 = time.thread_time()
                 self._handle(msg)
+                busy += time.thread_time() - c0
             self._tick(self._now())
 
     def _run_lockstep(self) -> None:

@@ -16,7 +16,7 @@ from typing import Any
 
 import can
 
-from hil.canbus.bus import MAX_RX_PER_CYCLE
+from hil.canbus.bus import MAX_RX_PER_CYCLE, RX_BUDGET_CYCLES
 from hil.config import PlantConfig, Scenario
 from hil.daemon.base import DaemonBase, DaemonSettings
 from hil.daemon.common import PeakHold, Say
@@ -129,12 +129,16 @@ class PlantDaemon(DaemonBase):
             tick = loop.catch_up(loop.wait())
             k = min(tick.k, n - 1)
             node.skip(k_done + 1, k)  # missed slots first, supervised in their own (simulated) time
-            for _ in range(MAX_RX_PER_CYCLE):  # the end of the last cycle; bounded, so a flood can't
-                if (msg := bus.recv(0.0)) is None:  # hold back the tick (and its safe-state check)
+            # the end of the last cycle; bounded in frames and time, so a flood can't hold back the tick (and
+            # its safe-state check)
+            until = time.monotonic() + RX_BUDGET_CYCLES * node.cycle_s
+            for n_rx in range(MAX_RX_PER_CYCLE + 1):
+                if n_rx == MAX_RX_PER_CYCLE or time.monotonic() > until:
+                    self.drain_capped += 1
+                    break
+                if (msg := bus.recv(0.0)) is None:
                     break
                 self._handle(msg, self._now())
-            else:
-                self.drain_capped += 1
             for j in range(k_done + 1, k):
                 self._record(j, self._now())
             node.misses = loop.misses

@@ -10,10 +10,10 @@ the signatures that one transmitter per ID cannot produce:
   or 1..MaxDeltaCounter counts *behind* the last accepted frame. One faulty sender cannot alternate like
   that: a frozen counter gives REPEATED frames only, a delayed window interleaves frames ~10 counts apart;
 - **a genuine frame turning REPEATED**, on the first conflict: a REPEATED frame with a different payload
-  whose accepted twin came less than half a period after the accepted frame before it. That is the rogue's
-  frame c+1 sent right after the genuine c, then the genuine c+1 (or the zero command of a controller that
-  saw the rogue): one sender's frozen counter repeats a frame that came a whole period after its
-  predecessor;
+  where its accepted twin came less than half a period after the accepted frame before it, or it came less
+  than half a period after its twin. The rogue's frame c+1 falls between the genuine c and c+1 (or the zero
+  command of a controller that saw the rogue), so one of the two gaps is under half a period; one sender's
+  frozen counter repeats, a whole period later, a frame that came a whole period after its predecessor;
 - **own ID from the bus**: a frame with an ID this node transmits arriving from the bus (not an echo of its
   own transmission).
 
@@ -93,10 +93,10 @@ class IntrusionMonitor:
         if not (repeated or back):
             return None
         seq.t_conflict = t
-        if repeated and seq.early:
+        if repeated and (seq.early or t - seq.t_ok < EARLY_PERIODS * period):
             seq.early = False
-            return self._found(name, t, f"a frame repeats counter {counter} with other data right after "
-                                        "an early frame", stamp)
+            return self._found(name, t, f"a frame repeats counter {counter} with other data within half a "
+                                        "period of another frame", stamp)
         if self.active(t):  # a known intruder: every conflicting frame is counted
             self.frames[name] = self.frames.get(name, 0) + 1
         return None

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from tests.integration.conftest import wait_for
+from tests.integration.test_bus_silence import _plant_t0
 
 pytestmark = [pytest.mark.bus, pytest.mark.slow]
 
@@ -59,7 +60,9 @@ def _run(daemons, bus: str, tmp: Path, message: str, after: int, count: int) -> 
 def test_a_valid_crc_spoofer_of_the_command_is_detected_refused_and_the_plant_goes_safe(daemons, bus_spec,
                                                                                           tmp_path):
     plant, ctrl = _run(daemons, bus_spec, tmp_path, "MCU_CurrentCmd", after=800, count=300)
-    t0 = float((tmp_path / "started").read_text())
+    # the plant's cycle 0 on the wall clock, from its own frames in its log (the started file is written
+    # before its real-time set-up: tens of ms early under load)
+    t0 = _plant_t0(_log(tmp_path / "plant.log", "INV_Feedback"), _log(tmp_path / "plant.log", "INV_Status"))
     cmds = _log(tmp_path / "plant.log", "MCU_CurrentCmd")
     rogue = [t for t, v in cmds if v["CurrentCmd_IqRef"] == pytest.approx(-40.0)]
     assert rogue, "the rogue's frames are not in the plant's CAN log"

@@ -46,7 +46,7 @@ def test_a_spoofer_with_counter_plus_one_after_each_genuine_frame_is_found_at_th
     assert len(found) == 1, found
     t_found, text = found[0]
     assert t_found == pytest.approx(0.051)  # the next genuine frame repeats the rogue's counter
-    assert "MCU_CurrentCmd" in text and "second transmitter" in text and "early" in text
+    assert "MCU_CurrentCmd" in text and "second transmitter" in text and "half a period" in text
     assert mon.active(0.0995) and not mon.active(0.0995 + HOLD_S + CYCLE)
     assert mon.frames["MCU_CurrentCmd"] > 50  # every contested frame after the finding is counted
 
@@ -70,10 +70,17 @@ def test_single_sender_faults_are_not_intrusions():
         assert found == [], found
 
 
-def test_a_spoofer_answering_late_is_found_by_the_alternations_within_three_cycles():
-    # the rogue's c+1 comes 0.6 periods after the genuine c (not early): two alternations find it
+def test_a_spoofer_answering_late_is_found_at_the_first_conflict_too():
+    # the rogue's c+1 comes 0.6 periods after the genuine c: the genuine c+1 comes 0.4 periods after it
     _, found = feed(with_rogue(60, 0.020, 600e-6))
-    assert found and found[0][0] == pytest.approx(0.020 + 2 * CYCLE + 600e-6) and "alternate" in found[0][1]
+    assert found and found[0][0] == pytest.approx(0.021) and "half a period" in found[0][1]
+
+
+def test_a_spoofer_at_half_a_period_is_found_within_three_cycles():
+    # both gaps half a period: at the edge of the first-conflict rule (float rounding decides); the
+    # alternations find it within three cycles anyway
+    _, found = feed(with_rogue(60, 0.020, 500e-6))
+    assert found and 0.020 < found[0][0] <= 0.020 + 3 * CYCLE
 
 
 def test_one_sender_catching_up_then_freezing_its_counter_is_not_an_intrusion():

@@ -63,7 +63,7 @@ def test_a_spoofer_of_the_command_is_detected_at_the_first_conflict_and_the_plan
     t_found = st["intrusions"][0]["t"]
     # the rogue's first frame came at 0.200 15; the genuine frame of the next cycle repeats its counter
     assert t_found == pytest.approx(0.201 + 100e-6)
-    assert "right after an early frame" in st["intrusions"][0]["text"]
+    assert "within half a period" in st["intrusions"][0]["text"]
     assert "MCU_CurrentCmd" in st["intrusions"][0]["text"]
     assert st["safe_state_entries_s"] and 0 <= t_found - st["safe_state_entries_s"][0] < CYCLE
     assert node.state == InverterState.SAFE  # and it stays there while the rogue keeps sending
