@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.integration.conftest import wait_for
+
 pytestmark = pytest.mark.bus
 
 
@@ -19,7 +21,11 @@ def _args(bus: str, tmp: Path, node: str) -> list[str]:
 
 def _run_with_rogue(daemons, bus: str, tmp: Path, *rogue: str) -> tuple[dict, dict, int]:
     ctrl = daemons.start("ctrl", *_args(bus, tmp, "ctrl"), "--controller", "smc-smdo")
-    plant = daemons.start("plant", *_args(bus, tmp, "plant"), "--scenario", "paper-load-step")
+    plant = daemons.start("plant", *_args(bus, tmp, "plant"), "--scenario", "paper-load-step",
+                          "--started-file", str(tmp / "started"))
+    # the rogue starts once the plant runs its scenario (frames while it waits for its peer are logged and
+    # counted by the bus, not judged by the node), whatever the start-up times under load
+    wait_for(lambda: (tmp / "started").exists(), 60, "the plant's start")
     fault = daemons.start("fault", *rogue, "--bus", bus)
     assert plant.wait(90) == 0, daemons.stderr("plant")
     rc_fault = fault.wait(30)
@@ -31,7 +37,7 @@ def _run_with_rogue(daemons, bus: str, tmp: Path, *rogue: str) -> tuple[dict, di
 @pytest.mark.timeout(120)
 def test_fuzzed_frames_are_counted_and_ignored_and_both_daemons_finish(daemons, bus_spec, tmp_path) -> None:
     plant, ctrl, rc = _run_with_rogue(daemons, bus_spec, tmp_path, "fuzz", "--count", "3000", "--rate", "2000",
-                                      "--duration", "1.5", "--delay", "2.5", "--seed", "7")
+                                      "--duration", "1.5", "--delay", "0.2", "--seed", "7")
     assert rc == 0, daemons.stderr("fault")
     assert plant["result"] == "completed" and plant["cycles"] == 2000
     assert ctrl["result"].startswith("stopped by SIGTERM")
@@ -49,7 +55,7 @@ def test_fuzzed_frames_are_counted_and_ignored_and_both_daemons_finish(daemons, 
 def test_spoofed_commands_with_a_bad_crc_are_never_acted_on(daemons, bus_spec, tmp_path) -> None:
     # the spoofer sends MCU_CurrentCmd frames of its own (initial values = zero current, bad CRC) at 2 kHz
     plant, _ctrl, rc = _run_with_rogue(daemons, bus_spec, tmp_path, "spoof", "--count", "4000", "--rate",
-                                       "2000", "--duration", "2.0", "--delay", "2.0")
+                                       "2000", "--duration", "2.0", "--delay", "0.2")
     assert rc == 0, daemons.stderr("fault")
     assert plant["e2e"]["error"] > 500
     with np.load(tmp_path / "plant.npz") as rec:
@@ -57,7 +63,10 @@ def test_spoofed_commands_with_a_bad_crc_are_never_acted_on(daemons, bus_spec, t
     running = state == 1
     # while running, every applied command is the controller's (a zero spoof would have shown as iq_ref 0
     # at 3000 rpm, where holding speed needs ~2 A and the load step ~48 A)
-    assert np.mean(iq_ref[1100:][running[1100:]] > 30.0) > 0.9
+    # (the rogue on the controller's own ID is a second transmitter: FAULT while it sends, so the plant may
+    # stay SAFE through the rest of the run; a SAFE cycle applies nothing)
+    late = iq_ref[1100:][running[1100:]]
+    assert late.size == 0 or np.mean(late > 30.0) > 0.9
     # a third node on the controller's own ID is a second transmitter: counted as an intrusion
     ctrl = _ctrl
     if ctrl.get("own_id_frames_from_bus"):
