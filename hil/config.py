@@ -286,6 +286,7 @@ class Scenario(_Frozen):
     speed_ref: tuple[SpeedPoint, ...] = ()
     cycle: str | None = None  # a drive cycle (config/cycles/NAME.csv, or wltc): the VCU requests its speed
     cycle_preview_s: float = Field(0.0, ge=0, le=2)  # the driver robot looks this far ahead
+    cycle_start_s: float = Field(0.0, ge=0, le=3600)  # an excerpt: the cycle from here, for duration_s
     load_torque: tuple[LoadPoint, ...] = ()
     grade: tuple[GradePoint, ...] = ()
     params: tuple[ParamEvent, ...] = ()
@@ -307,6 +308,8 @@ class Scenario(_Frozen):
             raise ValueError("speed_ref: a scenario needs speed references or a cycle")
         if self.cycle is not None and (self.speed_ref or self.load != "vehicle"):
             raise ValueError("cycle: a drive cycle replaces speed_ref and needs load: vehicle")
+        if self.cycle_start_s and self.cycle is None:
+            raise ValueError("cycle_start_s: selects an excerpt of a drive cycle (needs cycle)")
 
         if self.load not in load_names():
             raise ValueError(f"load: unknown load model {self.load!r} (known: {', '.join(load_names())})")

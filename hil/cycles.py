@@ -151,11 +151,32 @@ def motor_rpm(speed_kmh: np.ndarray, cfg: PlantConfig) -> np.ndarray:
     return speed_kmh / 3.6 * veh.gear_ratio / veh.wheel_radius_m * 60.0 / (2.0 * math.pi)
 
 
+def scenario_cycle(scenario: Scenario, cfg: PlantConfig) -> DriveCycle:
+    """The drive cycle of a cycle scenario, its excerpt checked: ``[cycle_start_s, cycle_start_s + duration_s]``
+    lies inside the cycle and starts at a standstill of the cycle (the plant starts at rest)."""
+    if scenario.cycle is None:
+        raise ConfigError(f"scenario {scenario.name}: not a drive-cycle scenario")
+    cycle = load_cycle(scenario.cycle, cfg)
+    t0, end = scenario.cycle_start_s, scenario.cycle_start_s + scenario.duration_s
+    if end > cycle.duration_s + 1e-9:
+        raise ConfigError(f"scenario {scenario.name}: cycle_start_s {t0:g} + duration_s {scenario.duration_s:g} "
+                          f"= {end:g} s is past the end of cycle {scenario.cycle} ({cycle.duration_s:g} s)")
+    v0 = float(cycle.speed_at(np.array([t0]))[0])
+    if v0 != 0.0:
+        stops = cycle.t_s[cycle.speed_kmh == 0.0]
+        before, after = stops[stops < t0], stops[stops > t0]
+        near = ", ".join(f"{x:g}" for x in (before[-1:].tolist() + after[:1].tolist()))
+        raise ConfigError(f"scenario {scenario.name}: cycle_start_s {t0:g}: cycle {scenario.cycle} is at "
+                          f"{v0:.1f} km/h there; an excerpt starts at a standstill (nearest: {near} s)")
+    return cycle
 
 
 def scenario_cycle_metrics(scenario: Scenario, cfg: PlantConfig, signals: dict[str, np.ndarray]) -> dict[str, object]:
-    """cycle_metrics of a cycle scenario's run, from the recorded motor speed (km/h through the gear)."""
-    cycle = load_cycle(scenario.cycle, cfg)
+    """cycle_metrics of a cycle scenario's run (its excerpt: run time t is cycle time cycle_start_s + t), from
+    the recorded motor speed (km/h through the gear); ``window_s`` names the cycle's stretch driven."""
+    cycle = scenario_cycle(scenario, cfg)
     veh = cfg.vehicle
     speed_kmh = signals["speed"] * (2.0 * math.pi / 60.0) * veh.wheel_radius_m / veh.gear_ratio * 3.6
-    return cycle_metrics(cycle, signals["t"], speed_kmh)
+    t0 = scenario.cycle_start_s
+    return {**cycle_metrics(cycle, signals["t"] + t0, speed_kmh),
+            "window_s": [t0, round(t0 + scenario.duration_s, 6)]}

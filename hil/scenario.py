@@ -31,13 +31,14 @@ def piecewise(points: Sequence[tuple[float, float, float]], t: np.ndarray, initi
 
 def driver_robot(scenario: Scenario, t: np.ndarray, plant: PlantConfig | None) -> np.ndarray:
     """The VCU's motor speed request [rpm] for a drive cycle: the cycle's vehicle speed ``cycle_preview_s``
-    ahead (feed-forward for the speed loop's lag), through the gear and the wheel radius."""
-    from hil.cycles import load_cycle, motor_rpm
+    ahead (feed-forward for the speed loop's lag), through the gear and the wheel radius. Run time ``t`` is
+    cycle time ``cycle_start_s + t`` (an excerpt)."""
+    from hil.cycles import motor_rpm, scenario_cycle
 
     if plant is None:
         raise ValueError("a cycle scenario needs the plant configuration (gear, wheel radius)")
-    cycle = load_cycle(scenario.cycle, plant)
-    return motor_rpm(cycle.speed_at(t + scenario.cycle_preview_s), plant)
+    cycle = scenario_cycle(scenario, plant)
+    return motor_rpm(cycle.speed_at(scenario.cycle_start_s + t + scenario.cycle_preview_s), plant)
 
 
 @dataclass

@@ -83,7 +83,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     gain_set(args.gains, gains_file)[1].of(args.controller)  # validate the file, the set and its gains first
     from hil.config import load_plant_config
 
-    load_plant_config(Path(args.config) if args.config else None)
+    plant_cfg = load_plant_config(Path(args.config) if args.config else None)
+    if scenario.cycle is not None:  # a cycle excerpt outside its cycle fails here, before any process starts
+        from hil.cycles import scenario_cycle
+
+        scenario_cycle(scenario, plant_cfg)
     check_out_dir(Path(args.out))
     opts = RunOptions(scenario=scenario, scenario_arg=args.scenario, controller=args.controller,
                       gains=args.gains, gains_file=gains_file, bus=args.bus, lockstep=args.lockstep,

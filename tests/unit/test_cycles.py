@@ -3,6 +3,9 @@ cycle excerpt driven by every controller."""
 
 from __future__ import annotations
 
+import re
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -97,3 +100,50 @@ def test_cycle_scenarios_are_validated() -> None:
         Scenario.model_validate(base)
     with pytest.raises(ValueError, match="needs load: vehicle"):
         Scenario.model_validate({**base, "load": "bench", "cycle": "udds"})
+
+
+def _excerpt(start: float, duration: float, cycle: str = "udds") -> Scenario:
+    return Scenario.model_validate({"name": "x", "load": "vehicle", "cycle": cycle, "cycle_preview_s": 0.2,
+                                    "cycle_start_s": start, "duration_s": duration})
+
+
+def test_an_excerpt_requests_its_stretch_of_the_cycle() -> None:
+    from hil.scenario import Schedule
+
+    sched = Schedule.build(_excerpt(163.0, 60.0), 0.001, CFG)
+    rows = np.array([[float(x) for x in ln.split(",")] for ln in CYCLE_FILE.read_text().splitlines()
+                     if ln and ln[0].isdigit()])
+    t_cycle = 163.0 + np.arange(60_000) * 0.001 + 0.2
+    kmh = np.interp(t_cycle, rows[:, 0], rows[:, 1])
+    rpm = kmh / 3.6 * 7.0 / 0.29 * 60.0 / (2.0 * np.pi)  # gear 7, wheel 0.29 m (config/plant.yaml)
+    np.testing.assert_allclose(sched.speed_ref_rpm, rpm, rtol=1e-12, atol=1e-9)
+    assert max(sched.speed_ref_rpm) > 5000.0  # UDDS's 91 km/h is in this stretch
+
+
+CYCLE_FILE = Path(__file__).resolve().parents[2] / "config" / "cycles" / "udds.csv"
+
+
+@pytest.mark.parametrize("start,duration,message", [
+    (100.0, 60.0, "cycle udds is at 48.8 km/h there; an excerpt starts at a standstill (nearest: 20, 125 s)"),
+    (163.0, 1300.0, "cycle_start_s 163 + duration_s 1300 = 1463 s is past the end of cycle udds (1369 s)"),
+])
+def test_an_excerpt_outside_its_cycle_or_in_motion_is_refused_with_one_line(
+        start: float, duration: float, message: str, tmp_path, capsys) -> None:
+    from hil.cli.main import main
+    from hil.cycles import scenario_cycle
+    from hil.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        scenario_cycle(_excerpt(start, duration), CFG)
+    path = tmp_path / "bad.yaml"
+    path.write_text(f"cycle: udds\nload: vehicle\ncycle_start_s: {start}\nduration_s: {duration}\n")
+    for argv in (["sim", str(path)], ["run", str(path), "--lockstep", "--out", str(tmp_path / "o")]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and message in err[0]
+    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())  # no process started
+    with pytest.raises(ValueError, match="cycle_start_s: selects an excerpt of a drive cycle"):
+        Scenario.model_validate({"name": "x", "load": "vehicle", "duration_s": 1.0, "cycle_start_s": 5.0,
+                                 "speed_ref": [{"t": 0.0, "rpm": 100.0}]})
+    with pytest.raises(ValueError):
+        _excerpt(-1.0, 10.0)

@@ -1,0 +1,87 @@
+"""Drive cycles with every controller: `time_outside_tolerance_s` is zero wherever the drive's envelope can meet
+the cycle's demand, and elsewhere within 1 s of an envelope-limited ideal driver (tests/ideal_driver.py: the
+vehicle's longitudinal dynamics and a brute-force envelope, no hil simulation code).
+
+Cost: on the node path `hil sim` runs ~15-20x real time, so the whole cycles (5113 s x 4 controllers) would
+take minutes of CPU. The suite drives one excerpt of each cycle instead (``cycle_start_s``, ``duration_s``), each
+from a standstill of the cycle through its most demanding part: where the ideal driver is envelope-limited (UDDS
+at 193-197 s, WLTC class 2's extra-high phase at 1569-1589 s, NEDC's 100 -> 120 km/h at 1100-1126 s), or for HWFET,
+which never is, its first acceleration to 80 km/h (its power peaks, 21 kW at 301 s and -27 kW at 746 s, lie
+well inside the envelope and would need the whole cycle). ``HIL_FULL_CYCLES=1`` drives the whole cycles.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+from hil.app.sim import simulate
+from hil.config import Scenario, gain_set, load_plant_config, load_scenario
+from hil.control import CONTROLLERS
+from hil.cycles import scenario_cycle, scenario_cycle_metrics
+from tests.ideal_driver import envelope_table, ideal_drive, outside_band
+
+CFG = load_plant_config()
+DT_IDEAL = 0.01
+#: cycle -> (start at a standstill [s], duration [s]) of the excerpt the suite drives
+EXCERPTS = {"udds": (163.0, 60.0), "hwfet": (2.0, 120.0), "wltc": (1478.0, 130.0), "nedc": (799.0, 330.0)}
+FULL = os.environ.get("HIL_FULL_CYCLES") == "1"
+#: after an envelope-limited stretch the drive catches up with the cycle at its own pace (the ideal one at once)
+CATCH_UP_S = 3.0
+
+
+@pytest.fixture(scope="module")
+def envelope() -> tuple[np.ndarray, np.ndarray]:
+    return envelope_table(CFG, 9500.0)
+
+
+def excerpt(name: str) -> Scenario:
+    base = load_scenario(f"cycle-{name}")
+    if FULL:
+        return base
+    start, duration = EXCERPTS[name]
+    return Scenario.model_validate({**base.model_dump(), "cycle_start_s": start, "duration_s": duration})
+
+
+def dilate(mask: np.ndarray, before: int, after: int) -> np.ndarray:
+    """mask widened by ``before`` samples before and ``after`` samples after each True sample."""
+    out = mask.copy()
+    for i in np.flatnonzero(mask):
+        out[max(0, i - before): i + after + 1] = True
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("controller", CONTROLLERS)
+@pytest.mark.parametrize("name", list(EXCERPTS))
+def test_time_outside_the_band_is_the_envelope_limited_ideal_drivers(name: str, controller: str,
+                                                                     envelope: tuple) -> None:
+    sc = excerpt(name)
+    cycle = scenario_cycle(sc, CFG)
+    t0 = sc.cycle_start_s
+    # the ideal driver over the same stretch of the cycle, from the same standstill
+    ti = np.arange(0.0, sc.duration_s, DT_IDEAL)
+    ideal_kmh, limited = ideal_drive(CFG, ti, cycle.speed_at(t0 + ti), envelope)
+    ideal_out = outside_band(cycle.t_s, cycle.speed_kmh, t0 + ti, ideal_kmh)
+
+    signals = simulate(sc, controller, gain_set(None)[1], CFG)
+    reported = scenario_cycle_metrics(sc, CFG, signals)
+    t = signals["t"]
+    dt = float(t[1] - t[0])
+    veh = CFG.vehicle
+    speed_kmh = signals["speed"] * (np.pi / 30.0) * veh.wheel_radius_m / veh.gear_ratio * 3.6
+    sim_out = outside_band(cycle.t_s, cycle.speed_kmh, t0 + t, speed_kmh)
+    # the reported figure is the band as the standards define it (counted here independently)
+    assert reported["time_outside_tolerance_s"] == pytest.approx(sim_out.sum() * dt, abs=0.01)
+
+    # zero wherever the envelope can meet the demand: outside the band only during (or just after) a stretch
+    # where the ideal driver itself is envelope-limited
+    lim_at_sim = np.interp(t, ti, dilate(limited, 0, int(CATCH_UP_S / DT_IDEAL)).astype(float)) > 0
+    assert not np.any(sim_out & ~lim_at_sim), (
+        f"outside the band at t = {t0 + t[sim_out & ~lim_at_sim][:3]} s where the envelope meets the demand")
+    ideal_s = float(ideal_out.sum() * DT_IDEAL)
+    assert abs(reported["time_outside_tolerance_s"] - ideal_s) <= 1.0, (reported, ideal_s)
+    if not limited.any():
+        assert reported["time_outside_tolerance_s"] == 0.0
