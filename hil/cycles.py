@@ -18,6 +18,12 @@ from hil.errors import ConfigError
 CYCLE_DIR = CONFIG_DIR / "cycles"
 TOLERANCE_KMH = 2.0  # GTR 15 / 40 CFR 86.115: +-2 km/h ...
 TOLERANCE_S = 1.0  # ... and +-1 s
+#: cycle -> (start [s], duration [s]): one excerpt of each cycle from a standstill through its most demanding
+#: part for the default car (where an ideal driver is envelope-limited: UDDS at 193-197 s, WLTC class 2's
+#: extra-high phase at 1569-1589 s, NEDC's 100 -> 120 km/h at 1100-1126 s; HWFET never is, and its power peaks
+#: at 301 and 746 s would need the whole cycle: its first acceleration to 80 km/h). The suite and the report
+#: drive these where the whole cycles cost too much (README "Vehicle acceptance").
+DEMANDING_EXCERPTS = {"udds": (163.0, 60.0), "hwfet": (2.0, 120.0), "wltc": (1478.0, 130.0), "nedc": (799.0, 330.0)}
 
 
 @dataclass(frozen=True)
@@ -151,6 +157,12 @@ def motor_rpm(speed_kmh: np.ndarray, cfg: PlantConfig) -> np.ndarray:
     return speed_kmh / 3.6 * veh.gear_ratio / veh.wheel_radius_m * 60.0 / (2.0 * math.pi)
 
 
+def vehicle_kmh(speed_rpm: np.ndarray, cfg: PlantConfig) -> np.ndarray:
+    """The car's speed [km/h] at motor speed ``speed_rpm``, through the gear and the wheel radius."""
+    veh = cfg.vehicle
+    return speed_rpm * (2.0 * math.pi / 60.0) * veh.wheel_radius_m / veh.gear_ratio * 3.6
+
+
 def scenario_cycle(scenario: Scenario, cfg: PlantConfig) -> DriveCycle:
     """The drive cycle of a cycle scenario, its excerpt checked: ``[cycle_start_s, cycle_start_s + duration_s]``
     lies inside the cycle and starts at a standstill of the cycle (the plant starts at rest)."""
@@ -171,12 +183,17 @@ def scenario_cycle(scenario: Scenario, cfg: PlantConfig) -> DriveCycle:
     return cycle
 
 
+def excerpt_scenario(scenario: Scenario, start_s: float, duration_s: float) -> Scenario:
+    """``scenario`` (a cycle scenario) cut to the stretch [start_s, start_s + duration_s] of its cycle."""
+    return Scenario.model_validate({**scenario.model_dump(), "name": f"{scenario.name}@{start_s:g}+{duration_s:g}",
+                                    "cycle_start_s": start_s, "duration_s": duration_s})
+
+
 def scenario_cycle_metrics(scenario: Scenario, cfg: PlantConfig, signals: dict[str, np.ndarray]) -> dict[str, object]:
     """cycle_metrics of a cycle scenario's run (its excerpt: run time t is cycle time cycle_start_s + t), from
     the recorded motor speed (km/h through the gear); ``window_s`` names the cycle's stretch driven."""
     cycle = scenario_cycle(scenario, cfg)
-    veh = cfg.vehicle
-    speed_kmh = signals["speed"] * (2.0 * math.pi / 60.0) * veh.wheel_radius_m / veh.gear_ratio * 3.6
+    speed_kmh = vehicle_kmh(signals["speed"], cfg)
     t0 = scenario.cycle_start_s
     return {**cycle_metrics(cycle, signals["t"] + t0, speed_kmh),
             "window_s": [t0, round(t0 + scenario.duration_s, 6)]}

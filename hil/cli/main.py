@@ -168,7 +168,8 @@ def _cmd_report(args: argparse.Namespace) -> int:
     check_out_dir(Path(args.out))
     controllers = [c.strip() for c in args.controllers.split(",") if c.strip()] if args.controllers else None
     path = write_report(Path(args.out), progress=not args.quiet, controllers=controllers,
-                        gains_file=Path(args.gains_file) if args.gains_file else None)
+                        gains_file=Path(args.gains_file) if args.gains_file else None,
+                        vehicle=[] if args.no_vehicle else None, full_cycles=args.full_cycles)
     print(f"report: {path}")
     return EXIT_OK
 
@@ -239,13 +240,19 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("report", help="every paper scenario x every controller, both gain sets -> report.md",
                        description="Run every paper scenario with every controller in both gain sets "
-                                   "(paper-style and fair) and write report.md with Table 2 and figures.")
+                                   "(paper-style and fair), and every vehicle scenario and drive cycle with "
+                                   "every controller (fair gains), and write report.md with Table 2, the "
+                                   "vehicle section and figures.")
     p.add_argument("--out", metavar="DIR", default="out/report", help="output directory (default: out/report)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.add_argument("--controllers", default=None, metavar="LIST",
                    help="comma-separated controllers (default: every registered one)")
     p.add_argument("--gains-file", default=None, metavar="FILE",
                    help="gain sets YAML with the sets 'paper' and 'fair' (default: config/controllers.yaml)")
+    p.add_argument("--full-cycles", action="store_true",
+                   help="vehicle section: drive the whole cycles, not one demanding excerpt of each (long)")
+    p.add_argument("--no-vehicle", action="store_true",
+                   help="skip the vehicle section (vehicle-* scenarios and drive cycles)")
     add_plugin_arg(p)
     p.set_defaults(func=_cmd_report)
 

@@ -20,13 +20,13 @@ import pytest
 from hil.app.sim import simulate
 from hil.config import Scenario, gain_set, load_plant_config, load_scenario
 from hil.control import CONTROLLERS
-from hil.cycles import scenario_cycle, scenario_cycle_metrics
+from hil.cycles import DEMANDING_EXCERPTS, excerpt_scenario, scenario_cycle, scenario_cycle_metrics
 from tests.ideal_driver import envelope_table, ideal_drive, outside_band
 
 CFG = load_plant_config()
 DT_IDEAL = 0.01
 #: cycle -> (start at a standstill [s], duration [s]) of the excerpt the suite drives
-EXCERPTS = {"udds": (163.0, 60.0), "hwfet": (2.0, 120.0), "wltc": (1478.0, 130.0), "nedc": (799.0, 330.0)}
+EXCERPTS = DEMANDING_EXCERPTS
 FULL = os.environ.get("HIL_FULL_CYCLES") == "1"
 #: after an envelope-limited stretch the drive catches up with the cycle at its own pace (the ideal one at once)
 CATCH_UP_S = 3.0
@@ -41,8 +41,7 @@ def excerpt(name: str) -> Scenario:
     base = load_scenario(f"cycle-{name}")
     if FULL:
         return base
-    start, duration = EXCERPTS[name]
-    return Scenario.model_validate({**base.model_dump(), "cycle_start_s": start, "duration_s": duration})
+    return excerpt_scenario(base, *EXCERPTS[name])
 
 
 def dilate(mask: np.ndarray, before: int, after: int) -> np.ndarray:

@@ -12,26 +12,13 @@ import pytest
 from hil.app.sim import simulate
 from hil.config import gain_set, load_plant_config, load_scenario
 from hil.control import CONTROLLERS
+from tests.ideal_driver import road_torque_and_inertia
 from tests.unit.test_envelope import brute_force_envelope
 
 CFG = load_plant_config()
 RPM = 60.0 / (2.0 * math.pi)
 RPM_TABLE = np.linspace(0.0, 4000.0, 81)
 ENVELOPE = np.array([brute_force_envelope(CFG, r, n=401) for r in RPM_TABLE])  # (motoring, braking) |T|
-
-
-def road_torque_and_inertia(w: float, grade_pct: float, t_motor: float) -> tuple[float, float]:
-    v, mech = CFG.vehicle, CFG.mechanics
-    speed = w * v.wheel_radius_m / v.gear_ratio
-    alpha = math.atan(grade_pct / 100.0)
-    ft = (v.rolling_coeff * v.mass_kg * v.gravity_ms2 * math.cos(alpha) * max(-1.0, min(1.0, speed / 0.05))
-          + 0.5 * v.air_density_kgm3 * v.drag_coeff * v.frontal_area_m2 * speed * abs(speed)
-          + v.mass_kg * v.gravity_ms2 * math.sin(alpha))
-    k = v.mass_kg * v.wheel_radius_m**2 / v.gear_ratio
-    j = mech.inertia_kgm2
-    if j * v.wheel_radius_m * ft + k * (t_motor - mech.friction_nms_per_rad * w) >= 0.0:
-        return v.wheel_radius_m * ft / (v.gear_ratio * v.gear_efficiency), j + k / (v.gear_ratio * v.gear_efficiency)
-    return v.wheel_radius_m * ft * v.gear_efficiency / v.gear_ratio, j + k * v.gear_efficiency / v.gear_ratio
 
 
 def ideal_drive(ref_rpm: np.ndarray, grade: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -46,10 +33,10 @@ def ideal_drive(ref_rpm: np.ndarray, grade: np.ndarray, dt: float) -> tuple[np.n
         target = ref_rpm[min(k + 1, len(ref_rpm) - 1)] / RPM
         t_mot = float(np.interp(abs(w) * RPM, RPM_TABLE, ENVELOPE[:, 0]))
         t_brk = float(np.interp(abs(w) * RPM, RPM_TABLE, ENVELOPE[:, 1]))
-        tl, j = road_torque_and_inertia(w, grade[k], 0.0)
+        tl, j = road_torque_and_inertia(CFG, w, grade[k], 0.0)
         need = j * (target - w) / dt + tl + b * w
         te = min(max(need, -t_brk), t_mot)
-        tl, j = road_torque_and_inertia(w, grade[k], te)
+        tl, j = road_torque_and_inertia(CFG, w, grade[k], te)
         limited[k] = te != need
         w = w + dt * (te - tl - b * w) / j if te != need else target
     return speed, limited

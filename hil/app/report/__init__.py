@@ -28,13 +28,19 @@ __all__ = ["PAPER_TABLE2_FILE", "RAD_S_PER_RPM", "SETS", "corner_speed_rpm", "de
 
 def write_report(out_dir: Path, progress: bool = True, *, scenarios: list[str] | None = None,
                  controllers: list[str] | None = None, workers: int | None = None,
-                 gains_file: Path | None = None) -> Path:
-    """Run every ``paper-*`` scenario x every controller x both gain sets; write report.md/.json + PNGs.
+                 gains_file: Path | None = None, vehicle: list[str] | None = None,
+                 full_cycles: bool = False) -> Path:
+    """Run every ``paper-*`` scenario x every controller x both gain sets, and every ``vehicle-*`` and
+    ``cycle-*`` scenario x every controller (fair gains; cycles as excerpts unless ``full_cycles``); write
+    report.md/.json + PNGs.
 
-    ``scenarios`` / ``controllers`` restrict the run (tests); ``workers`` processes (default: 2 when
+    ``scenarios`` / ``controllers`` / ``vehicle`` restrict the run (tests; ``vehicle`` defaults to every vehicle
+    scenario when ``scenarios`` is None, else none); ``workers`` processes (default: 2 when
     the machine has two cores or more, else 1); ``gains_file``: the gain sets (default
     config/controllers.yaml). Returns the path of ``report.md``.
     """
+    from hil.app.report.vehicle import run_section, vehicle_scenarios
+
     from hil.config import load_scenario, scenario_names
     from hil.control import controller_names, get
 
@@ -67,6 +73,9 @@ def write_report(out_dir: Path, progress: bool = True, *, scenarios: list[str] |
     from hil.app.report.robustness import report_section
 
     d.robustness_md, d.robustness = report_section(out_dir, scens, ctrls, workers)
+    veh = (vehicle_scenarios() if scenarios is None else []) if vehicle is None else list(vehicle)
+    d.vehicle = run_section(out_dir, ctrls, veh, full_cycles=full_cycles, workers=workers, progress=progress,
+                            gains_file=gains_file) if veh else {}
     d.timing = {"simulations_s": t_sims, "total_s": time.perf_counter() - t_start, "workers": workers,
                 "runs": len(jobs)}
     path = out_dir / "report.md"
@@ -82,10 +91,24 @@ def markdown(d: ReportData) -> str:
     t = d.timing
     parts = (narrative.introduction(d) + tables.paper_table(d) + tables.all_controllers(d)
              + narrative.figures_section(d) + tables.loop_table(d) + tables.envelope_table(d)
-             + narrative.differences(d) + tables.gains_table(d) + tables.appendix(d) + [d.robustness_md]
+             + narrative.differences(d) + tables.gains_table(d) + _vehicle_md(d) + tables.appendix(d)
+             + [d.robustness_md]
              + [f"---\nWall time: {t['total_s']:.1f} s ({len(d.runs)} simulations in {t['simulations_s']:.1f} s "
                 f"on {t['workers']} process(es)).\n"])
     return "\n".join(parts)
+
+
+def _vehicle_json(d: ReportData) -> dict | None:
+    from hil.app.report.vehicle import section_json
+
+    return section_json(d.vehicle) if d.vehicle else None
+
+
+def _vehicle_md(d: ReportData) -> list[str]:
+    from hil.app.report.vehicle_view import section
+
+    v = d.vehicle
+    return section(v["rows"], d.controllers, v["figures"], v["full_cycles"], v["set"]) if v else []
 
 
 def _json(d: ReportData) -> dict:
@@ -102,5 +125,6 @@ def _json(d: ReportData) -> dict:
         "physics": d.facts,
         "figures": [f for f, _ in d.figures],
         "robustness": d.robustness,
+        "vehicle": _vehicle_json(d),
         "timing": {**d.timing, "per_run_s": {f"{k[0]}/{k[1]}/{k[2]}": v[2] for k, v in d.runs.items()}},
     }

@@ -28,6 +28,8 @@ class ReportData:
     timing: dict[str, Any] = field(default_factory=dict)
     robustness: dict[str, Any] | None = None  # the paper-robustness sweep's summary (hil.app.report.robustness)
     robustness_md: str = ""
+    vehicle: dict[str, Any] = field(default_factory=dict)  # the vehicle section (.vehicle.run_section)
+    vehicle: dict[str, Any] = field(default_factory=dict)  # the vehicle section (.vehicle.run_section)
 
     def metric(self, set_name: str, scenario: str, ctrl: str, key: str) -> float | None:
         run = self.runs.get((set_name, scenario, ctrl))

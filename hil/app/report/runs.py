@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import functools
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -67,7 +68,10 @@ def _run_job(job: tuple[str, str, str], gains_file: Path | None = None
 
 
 def run_jobs(jobs: list[tuple[str, str, str]], workers: int, progress: bool,
-             gains_file: Path | None = None) -> dict:
+             gains_file: Path | None = None, job_fn: Callable | None = None) -> dict:
+    """Run every job (``job_fn(job, gains_file=...)``, default the paper runs) on ``workers`` processes:
+    ``{job: (metrics, signals, seconds)}``."""
+    job_fn = job_fn if job_fn is not None else _run_job
     results: dict = {}
     t0 = time.perf_counter()
 
@@ -78,7 +82,7 @@ def run_jobs(jobs: list[tuple[str, str, str]], workers: int, progress: bool,
 
     if workers <= 1:
         for i, job in enumerate(jobs, 1):
-            key, metrics, sig, el = _run_job(job, gains_file)
+            key, metrics, sig, el = job_fn(job, gains_file=gains_file)
             results[key] = (metrics, sig, el)
             note(i, key, el)
         return results
@@ -86,7 +90,7 @@ def run_jobs(jobs: list[tuple[str, str, str]], workers: int, progress: bool,
 
     ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
     with ctx.Pool(workers) as pool:
-        run_job = functools.partial(_run_job, gains_file=gains_file)
+        run_job = functools.partial(job_fn, gains_file=gains_file)
         for i, (key, metrics, sig, el) in enumerate(pool.imap_unordered(run_job, jobs), 1):
             results[key] = (metrics, sig, el)
             note(i, key, el)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ from hil.config import load_plant_config
 from hil.app.report import (RAD_S_PER_RPM, corner_speed_rpm, envelope_rise_time_s, envelope_time_s,
                         load_paper_table2, max_iq_a, max_torque_nm, vdc_needed_v, write_report)
 
+REPO = Path(__file__).resolve().parents[3]
 
 # -------------------------------------------------------------------------------------- envelope
 def test_constant_torque_no_friction_is_j_dw_over_t():
@@ -136,3 +138,39 @@ def test_reduced_report_has_both_tables_and_its_figures(tmp_path):
             rise = data["metrics"][s]["paper-speed-step"][c]["rise_time_s"]
             assert rise >= data["physics"]["envelope_rise_time_s"] - 2e-3
     assert np.isfinite(data["timing"]["total_s"])
+
+
+# ------------------------------------------------------------------------------------ vehicle section
+def _vehicle_report(tmp_path, gains_file=None):
+    out = tmp_path / ("detuned" if gains_file else "fair")
+    write_report(out, progress=False, scenarios=[], controllers=["pi", "smc-smdo"], workers=1,
+                 vehicle=["vehicle-urban"], gains_file=gains_file)
+    return (out, (out / "report.md").read_text(encoding="utf-8"),
+            json.loads((out / "report.json").read_text(encoding="utf-8"))["vehicle"])
+
+
+@pytest.mark.timeout(120)
+def test_the_vehicle_section_shows_every_controller_and_makes_a_failure_visible(tmp_path):
+    import yaml
+
+    out, md, veh = _vehicle_report(tmp_path)
+    section = md.split("## 8. The car attached")[1].split("## Appendix")[0]
+    assert "**All 2 runs pass.**" in section and veh["all_pass"] is True
+    for label in ("| vehicle-urban | 0-20 s | PI |", "| vehicle-urban | 0-20 s | SMC-SMDO |"):
+        assert label in section
+    row = veh["runs"]["vehicle-urban"]["pi"]
+    # the 3000 rpm ramp outruns the envelope near its top: ~1 s limited (the test's own ideal: 0.95 s)
+    assert 0.5 < row["envelope_limited_s"] < 1.5
+    assert row["max_error_rpm"] <= 30.0 and row["off_ideal_pct"] <= 2.0
+    assert f"]({veh['figures'][0]})" in section and (out / veh["figures"][0]).stat().st_size > 20_000
+    # a PI detuned to the paper's soft gains cannot hold the car: the section says so, by name
+    data = yaml.safe_load((REPO / "config" / "controllers.yaml").read_text(encoding="utf-8"))
+    data["sets"]["fair"]["pi"] = data["sets"]["paper"]["pi"]
+    detuned = tmp_path / "detuned.yaml"
+    detuned.write_text(yaml.safe_dump(data), encoding="utf-8")
+    _, md, veh = _vehicle_report(tmp_path, detuned)
+    bad = veh["runs"]["vehicle-urban"]["pi"]
+    assert veh["all_pass"] is False and bad["pass"] is False and bad["max_error_rpm"] > 30.0
+    assert veh["runs"]["vehicle-urban"]["smc-smdo"]["pass"] is True
+    assert "**1 of 2 runs FAIL:** vehicle-urban / PI: max speed error" in md
+    assert "| vehicle-urban | 0-20 s | PI |" in md and "| **FAIL**: max speed error" in md
