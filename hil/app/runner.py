@@ -309,6 +309,8 @@ def _collect(opts: RunOptions, bus: str, plant_rc: int | None, pair: _Pair | Non
         "run_faults": run_faults,
         "outputs": {"can_log": str(log_path)},
     }
+    if opts.scenario.cycle is not None and metrics is not None:
+        result["cycle"] = _cycle_metrics(opts, signals)
     if signals is not None:
         result["outputs"]["signals"] = _save_signals(out, signals, result, errors)
     if opts.rrd:
@@ -317,6 +319,14 @@ def _collect(opts: RunOptions, bus: str, plant_rc: int | None, pair: _Pair | Non
     result["outputs"] = {k: v for k, v in result["outputs"].items() if v is not None}
     atomic_json(out / "result.json", result)
     return result
+
+
+def _cycle_metrics(opts: RunOptions, signals: dict) -> dict:
+    """The ``cycle`` object of a drive-cycle run (as `hil sim` prints it), from the recorded speed."""
+    from hil.config import load_plant_config
+    from hil.cycles import scenario_cycle_metrics
+
+    return scenario_cycle_metrics(opts.scenario, load_plant_config(opts.config), signals)
 
 
 def _twin_metrics(opts: RunOptions) -> dict[str, Any] | None:

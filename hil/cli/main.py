@@ -117,6 +117,8 @@ def _print_run(result: dict) -> None:
     load = "n/a (lock-step)" if t["bus_load_pct"] is None else f"{t['bus_load_pct']} %"
     print(f"  deadline misses {t['deadline_misses']}, frames lost {t['frames_lost']}, bus load {load} "
           f"({result['can']['profile']}; worst case of the DBC {result['can']['worst_case_load_pct']} %)")
+    if "cycle" in result:
+        print("  cycle: " + ", ".join(f"{k} {v}" for k, v in result["cycle"].items()))
     for key, path in result["outputs"].items():
         print(f"  {key}: {path}")
     v = result["verdict"]

@@ -45,6 +45,7 @@ def test_a_120_s_cycle_excerpt_lockstep_over_the_bus_equals_hil_sim(new_bus_spec
     assert sim["vehicle_speed"].max() > 100.0
     assert scenario_cycle_metrics(scenario, cfg, bus) == scenario_cycle_metrics(scenario, cfg, sim)
     assert scenario_cycle_metrics(scenario, cfg, bus)["window_s"] == [1478.0, 1598.0]
+    assert result["cycle"] == scenario_cycle_metrics(scenario, cfg, sim)  # `hil run --json`'s cycle object
     plant = json.loads((out / "plant.json").read_text())
     assert plant["result"] == "completed" and plant["cycles"] == n
     assert plant["e2e"] == {"ok": n, "repeated": 0, "wrong_sequence": 0, "error": 0}
