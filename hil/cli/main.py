@@ -171,7 +171,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
     controllers = [c.strip() for c in args.controllers.split(",") if c.strip()] if args.controllers else None
     path = write_report(Path(args.out), progress=not args.quiet, controllers=controllers,
                         gains_file=Path(args.gains_file) if args.gains_file else None,
-                        vehicle=[] if args.no_vehicle else None, full_cycles=args.full_cycles)
+                        vehicle=[] if args.no_vehicle else None, full_cycles=not args.cycle_excerpts)
     print(f"report: {path}")
     return EXIT_OK
 
@@ -251,8 +251,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="comma-separated controllers (default: every registered one)")
     p.add_argument("--gains-file", default=None, metavar="FILE",
                    help="gain sets YAML with the sets 'paper' and 'fair' (default: config/controllers.yaml)")
-    p.add_argument("--full-cycles", action="store_true",
-                   help="vehicle section: drive the whole cycles, not one demanding excerpt of each (long)")
+    p.add_argument("--cycle-excerpts", action="store_true",
+                   help="vehicle section: one demanding excerpt of each drive cycle instead of the whole cycles "
+                        "(hil.cycles.DEMANDING_EXCERPTS; for the node path, where whole cycles take minutes)")
     p.add_argument("--no-vehicle", action="store_true",
                    help="skip the vehicle section (vehicle-* scenarios and drive cycles)")
     add_plugin_arg(p)

@@ -2,16 +2,16 @@
 the cycle's demand, and elsewhere within 1 s of an envelope-limited ideal driver (tests/ideal_driver.py: the
 vehicle's longitudinal dynamics and a brute-force envelope, no hil simulation code).
 
-Cost: on the node path `hil sim` runs ~15-20x real time, so the whole cycles (5113 s x 4 controllers) would
-take minutes of CPU. The suite drives one excerpt of each cycle instead (``cycle_start_s``, ``duration_s``), each
-from a standstill of the cycle through its most demanding part: where the ideal driver is envelope-limited (UDDS
-at 193-197 s, WLTC class 2's extra-high phase at 1569-1589 s, NEDC's 100 -> 120 km/h at 1100-1126 s), or for HWFET,
-which never is, its first acceleration to 80 km/h (its power peaks, 21 kW at 301 s and -27 kW at 746 s, lie
-well inside the envelope and would need the whole cycle). ``HIL_FULL_CYCLES=1`` drives the whole cycles.
+Cost: the whole cycles (5113 s x 4 controllers) take ~3-4 min of CPU even on the compiled path (`hil sim`'s
+default; the ideal driver and the band over 1 ms samples are a good part of it), ~20 min on the node path. The
+suite drives one excerpt of each cycle (:data:`hil.cycles.DEMANDING_EXCERPTS`: from a standstill of the cycle
+through its most demanding part, where the ideal driver is envelope-limited; HWFET, which never is, its first
+acceleration to 80 km/h); ``HIL_FULL_CYCLES=1`` drives the whole cycles (README "Vehicle acceptance").
 """
 
 from __future__ import annotations
 
+import functools
 import os
 
 import numpy as np
@@ -32,7 +32,7 @@ FULL = os.environ.get("HIL_FULL_CYCLES") == "1"
 CATCH_UP_S = 3.0
 
 
-@pytest.fixture(scope="module")
+@functools.lru_cache(maxsize=None)
 def envelope() -> tuple[np.ndarray, np.ndarray]:
     return envelope_table(CFG, 9500.0)
 
@@ -52,18 +52,26 @@ def dilate(mask: np.ndarray, before: int, after: int) -> np.ndarray:
     return out
 
 
+@functools.lru_cache(maxsize=None)
+def ideal(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(t, speed [km/h], envelope-limited, outside the band) of the ideal driver on the cycle's stretch."""
+    sc = excerpt(name)
+    cycle = scenario_cycle(sc, CFG)
+    t0 = sc.cycle_start_s
+    ti = np.arange(0.0, sc.duration_s, DT_IDEAL)
+    kmh, limited = ideal_drive(CFG, ti, cycle.speed_at(t0 + ti), envelope())
+    return ti, kmh, limited, outside_band(cycle.t_s, cycle.speed_kmh, t0 + ti, kmh)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("controller", CONTROLLERS)
 @pytest.mark.parametrize("name", list(EXCERPTS))
-def test_time_outside_the_band_is_the_envelope_limited_ideal_drivers(name: str, controller: str,
-                                                                     envelope: tuple) -> None:
+def test_time_outside_the_band_is_the_envelope_limited_ideal_drivers(name: str, controller: str) -> None:
     sc = excerpt(name)
     cycle = scenario_cycle(sc, CFG)
     t0 = sc.cycle_start_s
     # the ideal driver over the same stretch of the cycle, from the same standstill
-    ti = np.arange(0.0, sc.duration_s, DT_IDEAL)
-    ideal_kmh, limited = ideal_drive(CFG, ti, cycle.speed_at(t0 + ti), envelope)
-    ideal_out = outside_band(cycle.t_s, cycle.speed_kmh, t0 + ti, ideal_kmh)
+    ti, _, limited, ideal_out = ideal(name)
 
     signals = simulate(sc, controller, gain_set(None)[1], CFG)
     reported = scenario_cycle_metrics(sc, CFG, signals)

@@ -29,9 +29,9 @@ __all__ = ["PAPER_TABLE2_FILE", "RAD_S_PER_RPM", "SETS", "corner_speed_rpm", "de
 def write_report(out_dir: Path, progress: bool = True, *, scenarios: list[str] | None = None,
                  controllers: list[str] | None = None, workers: int | None = None,
                  gains_file: Path | None = None, vehicle: list[str] | None = None,
-                 full_cycles: bool = False) -> Path:
+                 full_cycles: bool = True) -> Path:
     """Run every ``paper-*`` scenario x every controller x both gain sets, and every ``vehicle-*`` and
-    ``cycle-*`` scenario x every controller (fair gains; cycles as excerpts unless ``full_cycles``); write
+    ``cycle-*`` scenario x every controller (fair gains; whole cycles, or their excerpts without ``full_cycles``); write
     report.md/.json + PNGs.
 
     ``scenarios`` / ``controllers`` / ``vehicle`` restrict the run (tests; ``vehicle`` defaults to every vehicle

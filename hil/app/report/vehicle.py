@@ -10,8 +10,9 @@ envelope every controller clamps to); the same for every controller of a scenari
 - ``cycle-*``: the speed leaves the regulation's band (±2 km/h, ±1 s) only while the envelope limits (and up to
   3 s after it).
 
-Drive cycles run as the excerpts of :data:`hil.cycles.DEMANDING_EXCERPTS` (each from a standstill through the
-cycle's most demanding part), or whole with ``full_cycles``: on the node path a whole cycle takes minutes.
+Drive cycles run whole (seconds each on the compiled path), or without ``full_cycles`` as the excerpts of
+:data:`hil.cycles.DEMANDING_EXCERPTS` (each from a standstill through the cycle's most demanding part): on the
+node path a whole cycle takes minutes.
 """
 
 from __future__ import annotations

@@ -35,8 +35,9 @@ def section(rows: dict, controllers: tuple[str, ...], figures: list[tuple[str, s
                + "; ".join(f"{s} / {get(c).label}: {r['why']}" for s, c, r in failed) + ".")
     out = ["## 8. The car attached: every controller on every vehicle scenario and drive cycle\n",
            f"{set_name} gains; drive cycles "
-           + ("whole." if full_cycles else "as one excerpt each, from a standstill through the cycle's most "
-              "demanding part (`hil report --full-cycles` drives them whole).")
+           + ("whole (`hil report --cycle-excerpts`: one demanding excerpt of each)." if full_cycles else
+              "as one excerpt each, from a standstill through the cycle's most demanding part "
+              "(`--cycle-excerpts`; without it the whole cycles).")
            + " A sample is *envelope-limited* when the ideal drive of the same reference is (it follows the "
            "reference exactly unless that needs more torque than the envelope every controller clamps to; "
            "`hil/analysis/ideal.py`). Verdict: `vehicle-*` within "
@@ -70,6 +71,8 @@ def make_figures(out_dir: Path, runs: dict, scenarios: list[str], controllers: t
         if not sigs:
             continue
         sc = scenario_for(scen, full_cycles)
+        step = max(1, len(next(iter(sigs.values()))["t"]) // 200_000)  # a whole cycle: every n-th sample
+        sigs = {c: {k: (v[::step] if np.ndim(v) else v) for k, v in s.items()} for c, s in sigs.items()}
         fig, (ax, err) = plt.subplots(2, 1, figsize=(11, 6.4), sharex=True, height_ratios=(2, 1))
         (_cycle_axes if sc.cycle is not None else _vehicle_axes)(ax, err, sc, sigs)
         for a in (ax, err):
