@@ -64,6 +64,7 @@ def ideal(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(600)  # a whole WLTC under a loaded machine's share of CPU (HIL_FULL_CYCLES=1)
 @pytest.mark.parametrize("controller", CONTROLLERS)
 @pytest.mark.parametrize("name", list(EXCERPTS))
 def test_time_outside_the_band_is_the_envelope_limited_ideal_drivers(name: str, controller: str) -> None:
