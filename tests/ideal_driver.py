@@ -49,10 +49,60 @@ def kmh_to_rad_s(cfg: PlantConfig, kmh: np.ndarray | float) -> np.ndarray | floa
     return np.asarray(kmh) / 3.6 * cfg.vehicle.gear_ratio / cfg.vehicle.wheel_radius_m
 
 
+class Limits:
+    """The motor torque the drive allows at a speed: the envelope at a fixed DC voltage, or, with a battery,
+    at the pack's terminal voltage (OCV over SOC minus R I, as the pack's datasheet model goes) and inside the
+    BMS's current limits. The battery's current comes from the mechanical power (losses neglected: a few %
+    of a ~35 A current moves the voltage by ~1 V, 0.1 % of the envelope)."""
+
+    def __init__(self, cfg: PlantConfig, rpm_max: float, battery: bool) -> None:
+        self.cfg, self.battery = cfg, battery
+        if not battery:
+            self.tables = [(cfg.inverter.vdc_v, envelope_table(cfg, rpm_max))]
+            return
+        b = cfg.battery
+        self.r_pack = b.cells_series * b.cell_resistance_ohm / b.cells_parallel
+        self.q_pack = b.cell_capacity_ah * b.cells_parallel * 3600.0
+        self.soc, self.i_bat = b.soc_start, 0.0
+        vdcs = np.arange(600.0, 840.0, 20.0)
+        self.tables = [(v, envelope_table(self._at_vdc(v), rpm_max)) for v in vdcs]
+
+    def _at_vdc(self, vdc: float) -> PlantConfig:
+        data = self.cfg.model_dump()
+        data["inverter"]["vdc_v"] = float(vdc)
+        return PlantConfig.model_validate(data)
+
+    def vdc(self) -> float:
+        if not self.battery:
+            return self.cfg.inverter.vdc_v
+        b = self.cfg.battery
+        ocv = b.cells_series * float(np.interp(self.soc, b.ocv_soc, b.ocv_cell_v))
+        return ocv - self.r_pack * self.i_bat
+
+    def at(self, w: float) -> tuple[float, float]:
+        """(motoring, braking) |T| at motor speed w [rad/s] and the present DC voltage."""
+        rpm, vdc = abs(w) * RPM, self.vdc()
+        vs = [v for v, _ in self.tables]
+        both = [np.array([np.interp(rpm, grid, env[:, i]) for _, (grid, env) in self.tables]) for i in (0, 1)]
+        t_mot, t_brk = (float(np.interp(vdc, vs, x)) for x in both)
+        if self.battery and abs(w) > 1.0:
+            b = self.cfg.battery
+            t_mot, t_brk = min(t_mot, vdc * b.max_discharge_a / abs(w)), min(t_brk, vdc * b.max_charge_a / abs(w))
+        return t_mot, t_brk
+
+    def draw(self, p_w: float, dt: float) -> None:
+        """The pack delivers the power p_w [W] for dt: its current and its charge."""
+        if not self.battery:
+            return
+        b = self.cfg.battery
+        ocv = b.cells_series * float(np.interp(self.soc, b.ocv_soc, b.ocv_cell_v))
+        self.i_bat = (ocv - math.sqrt(max(ocv * ocv - 4.0 * self.r_pack * p_w, 0.0))) / (2.0 * self.r_pack)
+        self.soc -= self.i_bat * dt / self.q_pack
+
+
 def ideal_drive(cfg: PlantConfig, t: np.ndarray, target_kmh: np.ndarray,
-                envelope: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+                limits: Limits) -> tuple[np.ndarray, np.ndarray]:
     """(vehicle speed [km/h], envelope-limited flag) at the times t (uniform step) following target_kmh."""
-    rpm_grid, env = envelope
     dt = float(t[1] - t[0])
     b = cfg.mechanics.friction_nms_per_rad
     target = np.asarray(kmh_to_rad_s(cfg, target_kmh))
@@ -62,11 +112,11 @@ def ideal_drive(cfg: PlantConfig, t: np.ndarray, target_kmh: np.ndarray,
     for k in range(len(t)):
         speed[k] = w
         nxt = float(target[min(k + 1, len(t) - 1)])
-        t_mot = float(np.interp(abs(w) * RPM, rpm_grid, env[:, 0]))
-        t_brk = float(np.interp(abs(w) * RPM, rpm_grid, env[:, 1]))
+        t_mot, t_brk = limits.at(w)
         tl, j = road_torque_and_inertia(cfg, w, 0.0, 0.0)
         need = j * (nxt - w) / dt + tl + b * w
         te = min(max(need, -t_brk), t_mot)
+        limits.draw(te * w, dt)
         if te == need:
             w = nxt
             continue

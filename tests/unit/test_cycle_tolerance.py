@@ -21,7 +21,7 @@ from hil.app.sim import simulate
 from hil.config import Scenario, gain_set, load_plant_config, load_scenario
 from hil.control import CONTROLLERS
 from hil.cycles import DEMANDING_EXCERPTS, excerpt_scenario, scenario_cycle, scenario_cycle_metrics
-from tests.ideal_driver import envelope_table, ideal_drive, outside_band
+from tests.ideal_driver import Limits, ideal_drive, outside_band
 
 CFG = load_plant_config()
 DT_IDEAL = 0.01
@@ -32,9 +32,10 @@ FULL = os.environ.get("HIL_FULL_CYCLES") == "1"
 CATCH_UP_S = 3.0
 
 
-@functools.lru_cache(maxsize=None)
-def envelope() -> tuple[np.ndarray, np.ndarray]:
-    return envelope_table(CFG, 9500.0)
+def limits(sc: Scenario) -> Limits:
+    """The drive's limits for the ideal driver: the envelope at the DC link's voltage (the pack's, with a
+    battery) and the pack's current limits."""
+    return Limits(CFG, 9500.0, battery=getattr(sc, "dc_source", "supply") == "battery")
 
 
 def excerpt(name: str) -> Scenario:
@@ -59,7 +60,7 @@ def ideal(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     cycle = scenario_cycle(sc, CFG)
     t0 = sc.cycle_start_s
     ti = np.arange(0.0, sc.duration_s, DT_IDEAL)
-    kmh, limited = ideal_drive(CFG, ti, cycle.speed_at(t0 + ti), envelope())
+    kmh, limited = ideal_drive(CFG, ti, cycle.speed_at(t0 + ti), limits(sc))
     return ti, kmh, limited, outside_band(cycle.t_s, cycle.speed_kmh, t0 + ti, kmh)
 
 
