@@ -100,7 +100,7 @@ def test_hil_report_tables_and_figures_carry_the_plugin_controller(toy_gains, tm
 
     out = tmp_path / "report"
     assert main(["report", "--plugin", str(TOY), "--gains-file", str(toy_gains), "--controllers",
-                 "pi,toy-pi", "--out", str(out), "--quiet"]) == 0
+                 "pi,toy-pi", "--out", str(out), "--quiet", "--no-vehicle"]) == 0  # vehicle: test_report.py
     md = (out / "report.md").read_text(encoding="utf-8")
     label = "Toy PI (integrate first)"
     # all-controllers table: a paper-style and a fair column for the toy, with numbers in them
