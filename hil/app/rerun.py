@@ -94,6 +94,7 @@ class RerunResult:
     matched: int = 0
     answers: int = 0  # compared commands that answered a feedback
     fault_commands: int = 0  # compared FAULT commands
+    repeat_commands: int = 0  # compared cyclic repeats of the newest command
     fault_episodes: int = 0
     logged_commands: int = 0
     feedback_rejected: int = 0  # E2E not OK for the live controller and the re-run alike
@@ -124,6 +125,8 @@ class RerunResult:
     def summary(self) -> str:
         faults = (f", {self.fault_commands} FAULT commands in {self.fault_episodes} feedback outage(s)"
                   if self.fault_commands else "")
+        if self.repeat_commands:
+            faults += f", {self.repeat_commands} cyclic repeats of the newest command"
         tail = (f"; {self.trailing_unanswered} feedback frame(s) at the end of the log have no answer in it"
                 if self.trailing_unanswered else "")
         rejected = f"; {self.feedback_rejected} feedback frame(s) E2E-rejected" if self.feedback_rejected else ""
@@ -144,10 +147,16 @@ class _Logged:
     msg: can.Message
     dec: Decoded
     pos: int  # position in the controller's output stream (alive counter, unwrapped)
+    repeat: bool = False  # a cyclic repeat of the newest command (same FbEcho as the command before)
 
     @property
     def is_fault(self) -> bool:
         return self.dec.dlc_ok and self.dec.values.get("CurrentCmd_Enable") == 0
+
+    @property
+    def cyclic(self) -> bool:
+        """Sent by the controller's own schedule, not in answer to a feedback (FAULT or repeat)."""
+        return self.is_fault or self.repeat
 
     @property
     def echo(self) -> int | None:
@@ -190,7 +199,9 @@ class LogPairing:
             raise LogError(f"{path}: no {_CMD} frames in the log: nothing to compare the re-run with")
         if not any(_is_id(m, fb_id) for m in frames):
             raise LogError(f"{path}: no INV_Feedback frames in the log: nothing to feed the controller")
-        self.answers_at = [j for j, lc in enumerate(self.logged) if not lc.is_fault]  # indices into logged
+        for prev, lc in zip(self.logged, self.logged[1:]):
+            lc.repeat = not prev.is_fault and not lc.is_fault and lc.echo is not None and lc.echo == prev.echo
+        self.answers_at = [j for j, lc in enumerate(self.logged) if not lc.cyclic]  # indices into logged
         self.n_frames = len(frames)
         # feedback frame index -> index of the next feedback with the same counter
         self.next_same: dict[int, int] = {}
@@ -224,13 +235,13 @@ class LogPairing:
 
     def room_before(self, ans: _Logged, out: int) -> int:
         """Output positions before ``ans`` that no logged command fills: answers the log lost."""
-        logged_faults = sum(1 for lc in self.logged[self.p:ans.n] if lc.is_fault)
-        return ans.pos - out - logged_faults
+        logged_cyclic = sum(1 for lc in self.logged[self.p:ans.n] if lc.cyclic)
+        return ans.pos - out - logged_cyclic
 
     def fault_at(self, out: int) -> tuple[bool, _Logged | None]:
         """Is output position ``out`` a FAULT command (logged: returned; lost: None)? (False if an answer.)"""
         lc = self.logged[self.p] if self.p < len(self.logged) and self.logged[self.p].pos == out else None
-        return (lc is None or lc.is_fault), lc
+        return (lc is None or lc.cyclic), lc
 
 
 class ControllerRerun:
@@ -268,13 +279,21 @@ class ControllerRerun:
         self.diverge(lc, k, "payload bytes", bytes(lc.msg.data), bytes(new.data))
 
     def catch_up_faults(self, until_pos: int) -> None:
-        """Replay the FAULT commands (logged or lost) the controller sent before output position until_pos."""
+        """Replay the cyclic commands (FAULT or repeats; logged or lost) the controller sent before output
+        position until_pos."""
         from hil.node.ctrl import ControllerState
 
         while self.out < until_pos:
-            is_fault, lc = self.pairing.fault_at(self.out)
-            if not is_fault:
+            is_cyclic, lc = self.pairing.fault_at(self.out)
+            if not is_cyclic:
                 return
+            if lc is not None and lc.repeat:
+                new = self.node.repeat_command()
+                self.out += len(new)
+                self.res.repeat_commands += 1
+                self.compare(new[0], lc, None)
+                self.pairing.p += 1
+                continue
             if self.node.state != ControllerState.FAULT:
                 self.res.fault_episodes += 1
             new = self.node.fault_command()

@@ -47,8 +47,11 @@ class CtrlDaemon(DaemonBase):
     def __init__(self, controller: SpeedController, settings: CtrlSettings, say: Say) -> None:
         super().__init__(settings, say)
         self.s: CtrlSettings = settings
+        # real time: a repeat waits half a cycle past the period for the next feedback (its jitter)
+        slack = 0.0 if settings.lockstep else 0.5 * settings.cycle_s
         self.node = CtrlNode(controller, self.codec, fb_timeout_s=settings.fb_timeout_s, cycle_s=settings.cycle_s,
-                             faults=settings.faults, record_store=RowSpool)  # streamed to disk: flat memory
+                             faults=settings.faults, answer_slack_s=slack,
+                             record_store=RowSpool)  # streamed to disk: flat memory
         self.lateness, self.compute = LatencyStats(), LatencyStats()
         self.timing_peaks = PeakHold(2)  # lateness, compute
         self.t0 = 0.0

@@ -9,12 +9,15 @@ time, ``hil replay --rerun-controller`` from a log)::
 Reactions, all here: the E2E verdict of INV_Feedback and VCU_SpeedRequest
 (:class:`hil.canbus.codec.RxTracker`); which plant cycle a feedback belongs to (:class:`CycleTracker`); one
 speed-loop step per valid feedback, answered at once with MCU_CurrentCmd whose ``CurrentCmd_FbEcho`` is the
-feedback's counter (set here and nowhere else); FAULT with a zero command after ``fb_timeout_s`` without
-valid feedback, and the bumpless recovery on the next valid one; MCU_Status / MCU_Timing / MCU_Diag at
-their ``GenMsgCycleTime``; transmit fault injection (:mod:`hil.node.faults`).
+feedback's counter (set here and nowhere else); a cyclic sender all the same: when no answer went out for a
+period (``GenMsgCycleTime``), the tick sends the newest command again, or the safe command (zero current,
+gates disabled) without valid feedback, whether or not a plant is there; FAULT after ``fb_timeout_s``
+without valid feedback, and the bumpless recovery on the next valid one; MCU_Status / MCU_Timing /
+MCU_Diag at their ``GenMsgCycleTime``; transmit fault injection (:mod:`hil.node.faults`).
 
-Time ``t`` is the node's clock in seconds; nothing here reads a clock. In lock-step (``lockstep=True``) the
-counter alone gives the plant cycle and no timeout is supervised (the plant's pace is not a clock).
+Time ``t`` is the node's clock in seconds; nothing here reads a clock. In-process and in lock-step it is
+the plant's cycle time exactly (``answer_slack_s`` 0); in real time the monotonic clock, with slack for
+the feedback's jitter before a repeat goes out.
 """
 
 from __future__ import annotations
@@ -35,6 +38,9 @@ from hil.node.tx import EventList, TxPath, WindowMax
 __all__ = ["CtrlNode", "CycleTracker", "ControllerState", "SpeedLoop", "CTRL_RECORD_FIELDS", "CTRL_MESSAGES"]
 
 CTRL_MESSAGES = ("MCU_CurrentCmd", "MCU_Status", "MCU_Timing", "MCU_Diag")
+#: what a controller commands without valid feedback: zero current, gates disabled
+SAFE_COMMAND = {"CurrentCmd_IqRef": 0.0, "CurrentCmd_IdRef": 0.0, "CurrentCmd_Enable": 0}
+_TIME_EPS = 1e-9
 
 
 class CycleTracker:
@@ -83,18 +89,23 @@ class CtrlNode:
     """One motor control unit: speed loop + receive supervision + transmit path; no sockets, no clock."""
 
     def __init__(self, controller: SpeedController, codec: Codec | None = None, *, fb_timeout_s: float = 0.005,
-                 cycle_s: float = 0.001, lockstep: bool = False, faults: tuple[FaultEvent, ...] = (),
+                 cycle_s: float = 0.001, faults: tuple[FaultEvent, ...] = (), answer_slack_s: float = 0.0,
                  capacity: int = 3_600_000, record_store: Any = None) -> None:
         self.loop = SpeedLoop(controller, capacity=capacity, record_store=record_store)  # see SpeedLoop
         self.codec = codec if codec is not None else Codec()
         self.fb_timeout_s = fb_timeout_s
         self.cycle_s = cycle_s
-        self.lockstep = lockstep
         self.tracker = RxTracker(self.codec, ["INV_Feedback", "VCU_SpeedRequest"],
                                  timeouts={"INV_Feedback": fb_timeout_s}, max_delta_counter=MAX_DELTA_COUNTER)
-        self.cycles = CycleTracker(cycle_s, use_clock=not lockstep)
+        self.cycles = CycleTracker(cycle_s, use_clock=True)
         self.faults = TxFaults(faults, "ctrl")
         self.tx = TxPath(self.codec, CTRL_MESSAGES, self.faults)
+        self.cmd_period_s = self.codec.cycle_time_s("MCU_CurrentCmd")
+        self.answer_slack_s = answer_slack_s
+        self.next_cmd: float | None = None  # the next cyclic command, unless an answer comes first
+        self.newest: tuple[dict[str, Any], int] | None = None  # the newest command, the feedback it answers
+        self.answered = False
+        self.cmd_misses = 0
         self.status_period_s = self.codec.cycle_time_s("MCU_Status")
         self.diag_every = round(self.codec.cycle_time_s("MCU_Diag") / self.status_period_s)
         self.timing = WindowMax(2)  # lateness, compute (fed by the driver, in µs)
@@ -179,6 +190,8 @@ class CtrlNode:
             self._event(t, text)
         out = self.tx.release(t_sim)
         self._command(out, cmd, fb_counter, t_sim)
+        self.newest = (cmd, fb_counter)
+        self.answered = True  # the next tick re-anchors the cyclic schedule on this answer
         self._phase_status(t)
         if was_fault:
             self.recoveries.append(t_sim)
@@ -195,8 +208,8 @@ class CtrlNode:
         """Keep the 10 ms frames half a cycle away from the plant's deadlines: a status tick due within the
         next cycle is moved to half a cycle after this feedback (at this node's higher priority, a tick
         landing on the plant's deadline would make the plant wake late)."""
-        if self.lockstep or self.status_phased or self.next_status is None:
-            return  # lock-step has no deadlines to keep away from; shift at most once per tick
+        if self.status_phased or self.next_status is None:
+            return  # shift at most once per tick
         if self.next_status - t < self.cycle_s:
             self.next_status = t + 0.5 * self.cycle_s
             self.status_phased = True
@@ -204,7 +217,9 @@ class CtrlNode:
     # ------------------------------------------------------------------------------------------ cycle
     def next_due(self) -> float | None:
         """Node time of the next scheduled frame (None before the first tick): a driver may sleep until it."""
-        return self.next_status
+        if self.next_status is None or self.next_cmd is None:
+            return None
+        return min(self.next_status, self.next_cmd)
 
     def tick(self, t: float) -> list[can.Message]:
         """At node time ``t``: the status frames when due (missed slots skipped, never sent in a burst),
@@ -220,10 +235,34 @@ class CtrlNode:
                 self.status_misses += missed
                 self.next_status += missed * self.status_period_s
         out += self._supervise(t)
+        if self.answered or self.next_cmd is None:
+            # an answer was this cycle's command: the cyclic one waits a period from now (plus, in real
+            # time, slack for the next feedback's jitter, so an answer is not doubled by a repeat)
+            self.next_cmd = t + (self.cmd_period_s + self.answer_slack_s if self.answered else 0.0)
+            self.answered = False
+        if t >= self.next_cmd - _TIME_EPS:
+            out += self._cyclic_command(t)
+            self.next_cmd += self.cmd_period_s
+            if self.next_cmd <= t - _TIME_EPS:  # missed slots: skip, never burst
+                missed = int((t - self.next_cmd) // self.cmd_period_s) + 1
+                self.cmd_misses += missed
+                self.next_cmd += missed * self.cmd_period_s
+        return out
+
+    def _cyclic_command(self, t: float) -> list[can.Message]:
+        """MCU_CurrentCmd on the node's own 1 ms schedule when no answer went out: the newest command (RUN),
+        or the safe command (no valid feedback yet, FAULT, stand-by), answering the newest feedback."""
+        t_sim = self.scenario_time(t)
+        out = self.tx.release(t_sim)
+        echo = self.newest[1] if self.newest is not None else 0
+        if self.loop.state == ControllerState.RUN and self.newest is not None:
+            self._command(out, self.newest[0], echo, t_sim)
+        else:
+            self._command(out, SAFE_COMMAND, echo, t_sim)
         return out
 
     def _supervise(self, t: float) -> list[can.Message]:
-        if self.lockstep or self.loop.state != ControllerState.RUN:
+        if self.loop.state != ControllerState.RUN:
             return []
         if self.tracker.status("INV_Feedback", t) is not E2EState.TIMEOUT:
             return []
@@ -249,8 +288,6 @@ class CtrlNode:
         t_sim = self.scenario_time(t)
         out = self.tx.release(t_sim)
         loop = self.loop
-        if loop.state == ControllerState.FAULT:
-            self._command(out, loop.on_feedback_lost(), 0, t_sim)
         late, comp = self.timing.take()
         frames: list[tuple[str, dict[str, Any]]] = [
             ("MCU_Status", {"CtrlSt_DistEst": loop.last_d_hat, "CtrlSt_Sliding": loop.last_sliding,
@@ -271,10 +308,13 @@ class CtrlNode:
         return out
 
     def fault_command(self) -> list[can.Message]:
-        """FAULT now (as a feedback timeout would do) and the zero command it sends (offline re-run)."""
-        out: list[can.Message] = []
-        self._command(out, self.loop.on_feedback_lost(), 0, self.scenario_time(self.t_last))
-        return out
+        """FAULT now (as a feedback timeout would do) and the cyclic safe command it sends (offline re-run)."""
+        self.loop.on_feedback_lost()
+        return self._cyclic_command(self.t_last)
+
+    def repeat_command(self) -> list[can.Message]:
+        """The cyclic repeat of the newest command, as sent when no feedback came in time (offline re-run)."""
+        return self._cyclic_command(self.t_last)
 
     # ------------------------------------------------------------------------------------------ results
     def trimmed_record(self) -> dict[str, Any]:
@@ -287,7 +327,7 @@ class CtrlNode:
             "e2e": self.tracker.checkers["INV_Feedback"].counts(),
             "unknown_frames": self.tracker.unknown_frames,
             "faults_s": self.fault_times, "faults_applied": dict(self.faults.applied),
-            "recoveries_s": self.recoveries,
+            "recoveries_s": self.recoveries, "command_slots_missed": self.cmd_misses,
             "events": self.events.to_list(),
             **self.intrusion.stats(), **self.tracker.secoc_stats(),
         }

@@ -38,9 +38,10 @@ def test_sim_and_lockstep_react_in_the_same_cycles(name, new_bus_spec, tmp_path)
     bus_ctrl = json.loads((out / "ctrl.json").read_text())
     assert bus_plant["result"] == "completed" and bus_plant["cycles"] == round(scenario.duration_s * 1000)
 
-    # every fault window made the plant go SAFE (a command fault directly; a feedback fault through the
-    # controller's FAULT) and come back: one SAFE entry and one resume per fault
-    assert len(sim_plant["safe_state_entries_s"]) == len(KINDS) == len(sim_plant["resumes_s"])
+    # every command fault made the plant go SAFE and come back: one SAFE entry and one resume per fault (a
+    # feedback fault makes the controller send its safe command, which the plant may obey without going SAFE)
+    if name == "drill-command-faults":
+        assert len(sim_plant["safe_state_entries_s"]) == len(KINDS) == len(sim_plant["resumes_s"])
     for key in ("safe_state_entries_s", "resumes_s"):
         assert bus_plant[key] == sim_plant[key], f"plant {key}: bus {bus_plant[key]}, sim {sim_plant[key]}"
     for key in ("faults_s", "recoveries_s"):

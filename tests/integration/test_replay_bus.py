@@ -66,13 +66,25 @@ class Listener:
         self.bus.shutdown()
 
 
-def _commands(frames: list[can.Message], codec: Codec) -> tuple[list[bytes], list[bytes]]:
-    """(answers to feedback, FAULT commands) among the MCU_CurrentCmd frames, each in order."""
-    answers, faults = [], []
+def _commands(frames: list[can.Message], codec: Codec) -> tuple[list[dict], list[dict]]:
+    """(answers to feedback, the controller's cyclic commands: safe ones and repeats of the newest) among the
+    MCU_CurrentCmd frames, each in order, as decoded payloads with their alive counter. A repeat carries the
+    same FbEcho as the enabled command before it."""
+    answers, cyclic = [], []
+    prev: dict | None = None
     for m in frames:
-        if m.arbitration_id == CMD_ID:
-            (answers if codec.decode(m).values["CurrentCmd_Enable"] == 1 else faults).append(bytes(m.data))
-    return answers, faults
+        if m.arbitration_id != CMD_ID:
+            continue
+        d = codec.decode(m)
+        v = {**d.values, "counter": d.counter}
+        repeat = prev is not None and prev["CurrentCmd_Enable"] == 1 and prev["CurrentCmd_FbEcho"] == v["CurrentCmd_FbEcho"]
+        (answers if v["CurrentCmd_Enable"] == 1 and not repeat else cyclic).append(v)
+        prev = v
+    return answers, cyclic
+
+
+def _payload(v: dict) -> tuple:
+    return tuple(v[k] for k in ("CurrentCmd_IqRef", "CurrentCmd_IdRef", "CurrentCmd_Enable", "CurrentCmd_FbEcho"))
 
 
 def test_plant_side_replay_drives_live_ctrl_to_the_logged_commands(bus_spec, tmp_path, capsys):
@@ -109,25 +121,25 @@ def test_plant_side_replay_drives_live_ctrl_to_the_logged_commands(bus_spec, tmp
     assert ctrl.returncode == 0, (tmp_path / "ctrl.stderr.txt").read_text()
     print(out)
 
-    # the live controller's answers, from its own CAN log, are the logged ones byte for byte (alive
-    # counter and CRC included); FAULT commands only come after the replay stopped feeding it
+    # the live controller's answers, from its own CAN log, are the logged ones signal for signal (the
+    # controller is a cyclic sender: between the replay's feedback frames, 4 ms apart at 1/4 speed, it
+    # repeats its newest command, so its alive counter runs ahead of the lock-step log's); the counter
+    # moves +1 on every frame it sent
     ctrl_frames = list(read_log(ctrl_log))
-    live, live_faults = _commands(ctrl_frames, codec)
+    live, live_cyclic = _commands(ctrl_frames, codec)
     assert len(live) == len(logged)
-    first_bad = next((i for i, (a, b) in enumerate(zip(live, logged)) if a != b), None)
-    assert first_bad is None, (f"command #{first_bad}: live {live[first_bad].hex()} "
-                               f"logged {logged[first_bad].hex()}")
-    last_answer = max(i for i, m in enumerate(ctrl_frames) if m.arbitration_id == CMD_ID
-                      and codec.decode(m).values["CurrentCmd_Enable"] == 1)
-    assert all(i > last_answer for i, m in enumerate(ctrl_frames) if m.arbitration_id == CMD_ID
-               and codec.decode(m).values["CurrentCmd_Enable"] == 0)
-    # a third node on the bus heard the same commands
-    heard, _ = _commands([can.Message(arbitration_id=CMD_ID, data=d, is_extended_id=False, check=False) for d in listener.cmds], codec)
-    assert heard == logged
+    first_bad = next((i for i, (a, b) in enumerate(zip(live, logged)) if _payload(a) != _payload(b)), None)
+    assert first_bad is None, f"command #{first_bad}: live {live[first_bad]} logged {logged[first_bad]}"
+    # a third node on the bus heard the same commands, and the alive counter +1 on every one
+    on_bus = [can.Message(arbitration_id=CMD_ID, data=d, is_extended_id=False, check=False) for d in listener.cmds]
+    heard, _ = _commands(on_bus, codec)
+    assert [_payload(v) for v in heard] == [_payload(v) for v in logged]
+    counters = [codec.decode(m).counter for m in on_bus]
+    assert all((b - a) % 16 == 1 for a, b in zip(counters, counters[1:]))
 
     # and the controller-side, real-time log re-runs offline to the same commands
     capsys.readouterr()
     assert main(["replay", str(ctrl_log), "--rerun-controller", "smc-smdo", *FROZEN]) == 0
     out = capsys.readouterr().out
-    # its FAULT commands after the feedback stopped (timeout, then every 10 ms) are reproduced as well
-    assert f"{500 + len(live_faults)} commands match (500 answers to 500 feedback frames" in out, out
+    # its cyclic commands (safe ones before and after the feedback, repeats between) are reproduced as well
+    assert f"{500 + len(live_cyclic)} commands match (500 answers to 500 feedback frames" in out, out

@@ -432,8 +432,9 @@ def live_log(path: Path, *, fault_before: frozenset[int] = frozenset(), drop_fb:
              drop_answer: frozenset[int] = frozenset(), drop_fault_cmds: bool = False,
              not_sent: frozenset[int] = frozenset()) -> Path:
     """A plant-side log made by feeding the golden's plant frames through the controller node hil-ctrl runs
-    (CtrlNode.on_frame, at the log's times) and its feedback timeout (a tick 1 s after the last frame: FAULT,
-    a zero command and the status frames saying so); the log holds what the controller sends.
+    (CtrlNode.on_frame and a tick after each frame, at the log's times) and its feedback timeout (a tick 1 s
+    after the last frame: FAULT, a zero command and the status frames saying so); the log holds what the
+    controller sends.
 
     fault_before: feedback numbers (0-based) before which the controller times out (FAULT command sent);
     drop_fb: feedback frames the plant logs but the controller never receives;
@@ -443,7 +444,7 @@ def live_log(path: Path, *, fault_before: frozenset[int] = frozenset(), drop_fb:
     from hil.node.ctrl import CtrlNode
 
     codec = Codec()
-    node = CtrlNode(frozen_controller(), codec)
+    node = CtrlNode(frozen_controller(), codec, answer_slack_s=0.5e-3)  # hil-ctrl's real-time slack
     out: list[can.Message] = []
     offset = 0.0  # each timeout moves the controller's clock on by 1 s
 
@@ -473,7 +474,10 @@ def live_log(path: Path, *, fault_before: frozenset[int] = frozenset(), drop_fb:
                 collect(node.tick(m.timestamp + offset - 1e-3), m.timestamp)
             if i in drop_fb:
                 continue
-        collect(node.on_frame(m, m.timestamp + offset), m.timestamp, drop_answer_now=i in drop_answer)
+        t = m.timestamp + offset
+        collect(node.on_frame(m, t), m.timestamp, drop_answer_now=i in drop_answer)
+        if node.newest is not None:  # as hil-ctrl does after every frame (its start-up commands not logged)
+            collect(node.tick(t), m.timestamp)
     with CanLogWriter(path) as w:
         for m in out:
             w.write(m)

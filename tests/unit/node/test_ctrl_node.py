@@ -101,7 +101,10 @@ def test_fault_on_missing_feedback_zero_command_and_recovery(rig):
         frames += frames_k
     assert fault_k is not None and TIMEOUT < (fault_k - 49) * CYCLE <= TIMEOUT + CYCLE + 1e-12
     cmds = of(frames, "MCU_CurrentCmd")
-    assert cmds and all(c["CurrentCmd_IqRef"] == 0 and c["CurrentCmd_Enable"] == 0 for c in cmds)
+    # one command per cycle all along: the newest one repeated until the timeout, then the safe command
+    assert len(cmds) == 30
+    assert all(c["CurrentCmd_Enable"] == 1 for c in cmds[:fault_k - 50])
+    assert all(c["CurrentCmd_IqRef"] == 0 and c["CurrentCmd_Enable"] == 0 for c in cmds[fault_k - 50:])
     assert node.stats()["faults_s"] == [pytest.approx(fault_k * CYCLE, abs=CYCLE)]
     # the next valid feedback: RUN again, answered at once, the recovery recorded
     cmds = of(node.on_frame(plant.feedback(), 0.080), "MCU_CurrentCmd")
@@ -117,7 +120,9 @@ def test_fault_on_invalid_feedback(rig):
     out = run(node, plant, range(20, 40), corrupt=True)
     assert node.state == ControllerState.FAULT
     assert node.e2e_errors == 20 and node.stats()["e2e"]["error"] == 20
-    assert all(c["CurrentCmd_Enable"] == 0 for c in of(out, "MCU_CurrentCmd"))
+    cmds = of(out, "MCU_CurrentCmd")  # the newest valid command repeated until the timeout, then the safe one
+    fault_at = next(i for i, c in enumerate(cmds) if c["CurrentCmd_Enable"] == 0)
+    assert 4 <= fault_at <= 6 and all(c["CurrentCmd_Enable"] == 0 for c in cmds[fault_at:])
 
 
 def test_status_timing_and_diag_at_their_cycle_times(rig):
@@ -138,3 +143,31 @@ def test_status_timing_and_diag_at_their_cycle_times(rig):
     assert len(times["MCU_CurrentCmd"]) == 250
     assert all(s["CtrlSt_State"] == 1 for s in status[1:])
     assert status[-1]["CtrlSt_DistEst"] == pytest.approx(node.loop.last_d_hat, abs=0.01)
+
+
+def test_a_cyclic_sender_with_and_without_a_plant(rig):
+    """MCU_CurrentCmd once per GenMsgCycleTime on the node's own schedule: the safe command with no plant,
+    the answer to each feedback with one, the newest command repeated (same FbEcho) when a feedback is
+    missing; the alive counter +1 on every frame."""
+    node, plant = rig
+    period = DB.get_message_by_name("MCU_CurrentCmd").cycle_time / 1000
+    sent = []  # (t, decoded command)
+    t = 0.0
+    for i in range(400):  # ticks every 0.25 ms, no plant for the first 50 ms
+        t = i * 0.25e-3
+        frames = []
+        if t >= 0.050 and i % 4 == 0 and not 0.070 <= t < 0.073:
+            frames += node.on_frame(plant.feedback(), t)
+        frames += node.tick(t)
+        sent += [(t, c) for c in of(frames, "MCU_CurrentCmd")]
+    alone = [(t, c) for t, c in sent if t < 0.050]
+    assert [c["CurrentCmd_Enable"] for _, c in alone] == [0] * 50
+    assert all(b - a == pytest.approx(period) for (a, _), (b, _) in zip(alone, alone[1:]))
+    fed = [(t, c) for t, c in sent if t >= 0.050]
+    gaps = [b - a for (a, _), (b, _) in zip(fed, fed[1:])]
+    assert len(fed) == 50 and all(g == pytest.approx(period) for g in gaps)
+    missing = [c for t, c in fed if 0.070 <= t < 0.073]
+    assert len(missing) == 3 and all(c["CurrentCmd_Enable"] == 1 for c in missing)
+    assert len({c["CurrentCmd_FbEcho"] for c in missing}) == 1  # the newest feedback, repeated
+    counters = [c["CurrentCmd_Counter"] for _, c in sent]
+    assert all((b - a) % 16 == 1 for a, b in zip(counters, counters[1:]))
