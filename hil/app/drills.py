@@ -54,11 +54,13 @@ DRILLS: tuple[Drill, ...] = (
     Drill("controller silent", {"kind": "silence", "node": "ctrl"}, "plant",
           "inverter SAFE; RUN after 3 valid commands"),
     Drill("feedback frames dropped", {"kind": "drop", "node": "plant", "message": "INV_Feedback"}, "ctrl",
-          "controller FAULT, zero command (inverter SAFE as a consequence); RUN on the next valid feedback"),
+          "controller FAULT, cyclic zero command answering stale feedback (inverter SAFE as a consequence); "
+          "RUN on the next valid feedback"),
     Drill("feedback CRC corrupted", {"kind": "corrupt-crc", "node": "plant", "message": "INV_Feedback"},
           "ctrl", "frames rejected; controller FAULT; RUN on the next valid feedback"),
     Drill("feedback counter frozen", {"kind": "repeat-counter", "node": "plant", "message": "INV_Feedback"},
-          "ctrl", "frames rejected (REPEATED); controller FAULT; RUN on the next valid feedback"),
+          "ctrl", "frames rejected (REPEATED); controller FAULT, cyclic zero command with gates disabled; RUN on "
+          "the next valid feedback"),
 )
 
 

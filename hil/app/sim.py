@@ -68,6 +68,13 @@ def run_nodes(plant: PlantNode, ctrl: CtrlNode) -> None:
         plant.advance(k)
         for msg in back:
             plant.on_frame(msg, t)
+    # the controlled end: the controller goes to stand-by (the frame reaches it after the last cycle, as in
+    # lock-step, where frames after step k arrive at (k + 1) cycles; the next tick is the request's slot)
+    t_end = plant.end_slot() * cycle
+    for msg in plant.end_frames():
+        ctrl.on_frame(msg, plant.n_cycles * cycle)
+    for msg in ctrl.tick(t_end):
+        plant.on_frame(msg, t_end)
 
 
 def make_nodes(scenario: Scenario, controller: str, gains: GainSet, plant_cfg: PlantConfig,

@@ -26,8 +26,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="no valid command for this long -> safe state (default: 5 ms = 5 cycles)")
     p.add_argument("--resync-frames", type=number(ge=1, le=1_000_000, integer=True), default=3, metavar="N",
                    help="valid commands needed to leave the safe state (default: 3)")
-    p.add_argument("--wait-peer", type=number(gt=0, le=3600), default=15.0, metavar="S",
-                   help="how long to wait for the controller's first frame (default: 15 s)")
+    p.add_argument("--wait-peer", type=number(ge=0, le=3600), default=15.0, metavar="S",
+                   help="how long to wait for the controller's first frame before the scenario starts "
+                        "(default: 15 s; 0: start at once, alone if no controller is there)")
     p.add_argument("--started-file", metavar="FILE", type=Path, default=None,
                    help="write the wall time to FILE when the scenario clock starts (drills, scripts)")
     return p

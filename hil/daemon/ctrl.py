@@ -41,6 +41,17 @@ class CtrlSettings(DaemonSettings):
     faults: tuple[FaultEvent, ...] = ()
 
 
+def wall_minus_monotonic(samples: int = 20) -> float:
+    """``time.time() - time.monotonic()``, from the tightest of ``samples`` bracketed reads."""
+    best = (float("inf"), 0.0)
+    for _ in range(samples):
+        a = time.monotonic()
+        w = time.time()
+        b = time.monotonic()
+        best = min(best, (b - a, w - 0.5 * (a + b)))
+    return best[1]
+
+
 class CtrlDaemon(DaemonBase):
     node_name = "ctrl"
 
@@ -57,16 +68,19 @@ class CtrlDaemon(DaemonBase):
         self.t0 = 0.0
         self.step_k = -1  # lock-step: the last cycle the plant's handshake announced
         self.rx_capped = 0  # cycles in which MAX_RX_PER_CYCLE frames came and the rest had to wait
+        self.wall_offset = 0.0  # time.time() - time.monotonic(), measured at the start
 
     def _now(self) -> float:
         return time.monotonic() - self.t0
 
     def _arrival(self, msg: can.Message) -> float:
-        """The node time a frame arrived at: lock-step, the plant's cycle; real time, its receive stamp."""
+        """The node time a frame arrived at: lock-step, the plant's cycle; real time, its receive stamp (wall
+        clock, from the kernel) on the monotonic clock through an offset measured once: reading both clocks
+        per frame put a frame early by however long the process was preempted between the two reads."""
         if self.s.lockstep:
             return (self.step_k + 1) * self.s.cycle_s
         now = self._now()
-        return now - max(0.0, time.time() - msg.timestamp) if msg.timestamp else now
+        return min(now, msg.timestamp - self.wall_offset - self.t0) if msg.timestamp else now
 
     # ------------------------------------------------------------------------------------------ frames
     def _handle(self, msg: can.Message) -> None:
@@ -116,11 +130,14 @@ class CtrlDaemon(DaemonBase):
             due = node.next_due()
             wait = cycle if due is None else min(max(0.0, due - now), cycle)
             msg = bus.recv(wait)
-            if msg is not None:
-                handled += 1
+            while msg is not None:  # every frame already queued before the tick: a feedback that came in
+                handled += 1  # time is handled before the tick could time it out (events in order)
                 c0 = time.thread_time()
                 self._handle(msg)
                 busy += time.thread_time() - c0
+                if handled >= MAX_RX_PER_CYCLE or busy > RX_BUDGET_CYCLES * cycle:
+                    break
+                msg = bus.recv(0.0)
             self._tick(self._now())
 
     def _run_lockstep(self) -> None:
@@ -147,6 +164,7 @@ class CtrlDaemon(DaemonBase):
                  f"{'lock-step' if self.s.lockstep else 'real time'}")
         self._apply_rt()
         self.t_start = self.t0 = time.monotonic()
+        self.wall_offset = wall_minus_monotonic()
 
     # ------------------------------------------------------------------------------------------ outputs
     def node_stats(self) -> dict[str, Any]:

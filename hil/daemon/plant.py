@@ -108,6 +108,10 @@ class PlantDaemon(DaemonBase):
         self._record(k, t)
         self.forward_events(node)
 
+    def _records(self, first: int, stop: int) -> None:
+        for j in range(first, stop):
+            self._record(j, self._now())
+
     def _record(self, k: int, t: float) -> None:
         if self.rec is None:
             return
@@ -127,22 +131,19 @@ class PlantDaemon(DaemonBase):
             # a pause during the sleep itself (host stall, SIGSTOP) wakes us in a later slot than the one we
             # slept for: go on from the slot the clock is in, counting the ones passed over
             tick = loop.catch_up(loop.wait())
-            k = min(tick.k, n - 1)
-            node.skip(k_done + 1, k)  # missed slots first, supervised in their own (simulated) time
-            # the end of the last cycle; bounded in frames and time, so a flood can't hold back the tick (and
-            # its safe-state check)
-            until = time.monotonic() + RX_BUDGET_CYCLES * node.cycle_s
-            for n_rx in range(MAX_RX_PER_CYCLE + 1):
-                if n_rx == MAX_RX_PER_CYCLE or time.monotonic() > until:
-                    self.drain_capped += 1
-                    break
-                if (msg := bus.recv(0.0)) is None:
-                    break
-                self._handle(msg, self._now())
-            for j in range(k_done + 1, k):
-                self._record(j, self._now())
+            node.skip(k_done + 1, min(tick.k, n))  # missed slots first, supervised in their own (simulated) time
+            self._drain()
+            # a pause since the wake (catch-up, drain, a stall): the frame goes out for the slot the clock is
+            # in now, never a slot late; its Fb_SlotsSkipped says how many it follows on
+            k_wake, tick = min(tick.k, n), loop.catch_up(tick)
+            k = min(tick.k, n)
+            node.skip(k_wake, k)
+            if k >= n:  # the scenario's end passed during the pause: its last slots are simulated, unsent
+                self._records(k_done + 1, n)
+                break
             node.misses = loop.misses
             self._cycle(k, self._now())
+            self._records(k_done + 1, k)  # after the frames: the skipped slots' rows do not delay them
             k_done = k
             self.last["late"] = tick.lateness_s * 1e6
             self.last["compute"] = loop.mark_done() * 1e6
@@ -154,13 +155,35 @@ class PlantDaemon(DaemonBase):
                 msg = bus.recv(remaining)
                 if msg is not None:
                     self._handle(msg, self._now())
+        # the controlled end: the VCU disables the drive in the request's next slot (the controller: stand-by)
+        loop.clock.sleep_until(loop.deadline(node.end_slot()))
+        self.send_frames(node.end_frames())
+
+    def _drain(self) -> None:
+        """The end of the last cycle; bounded in frames and time, so a flood can't hold back the tick (and its
+        safe-state check)."""
+        assert self.bus is not None
+        until = time.monotonic() + RX_BUDGET_CYCLES * self.node.cycle_s
+        for n_rx in range(MAX_RX_PER_CYCLE + 1):
+            if n_rx == MAX_RX_PER_CYCLE or time.monotonic() > until:
+                self.drain_capped += 1
+                break
+            if (msg := self.bus.recv(0.0)) is None:
+                break
+            self._handle(msg, self._now())
 
     def _run_lockstep(self) -> None:
         assert self.bus is not None
-        for k in range(self.node.n_cycles):
-            t = k * self.node.cycle_s
+        node = self.node
+        for k in range(node.n_cycles):
+            t = k * node.cycle_s
             self._cycle(k, t)
             await_done(self.bus, k, lambda msg: self._handle(msg, t), self.s.lockstep_timeout_s)  # noqa: B023
+        # the controlled end, then one more step so the controller handles it (stand-by) before the plant exits
+        k, t = node.end_slot(), node.end_slot() * node.cycle_s
+        self.send_frames(node.end_frames())
+        self.bus.send(handshake_frame(STEP_ID, k))
+        await_done(self.bus, k, lambda msg: self._handle(msg, t), self.s.lockstep_timeout_s)
 
     def _start(self) -> None:
         self._open(self.codec.tx_ids("PLANT", "VCU") | {STEP_ID}, PLANT_SIGNALS, blueprint=True)
@@ -168,11 +191,11 @@ class PlantDaemon(DaemonBase):
         self.say(f"bus {self.s.bus}, scenario {sc.name} ({sc.duration_s:g} s, load {sc.load}), "
                  f"{'lock-step' if self.s.lockstep else 'real time'}")
         # start the scenario clock only once the controller is on the bus: its MCU_Status (real time), its
-        # answer to the handshake's hello (lock-step)
+        # answer to the handshake's hello (lock-step); --wait-peer 0 in real time: at once, with or without it
         if self.s.lockstep:
             self._wait_for_peer(lambda m: handshake_cycle(m, DONE_ID) == HELLO, handshake_frame(STEP_ID, HELLO),
                                 self.s.wait_peer_s)
-        else:
+        elif self.s.wait_peer_s > 0:
             id_status = self.codec.frame_id("MCU_Status")
             self._wait_for_peer(lambda m: m.arbitration_id == id_status, None, self.s.wait_peer_s)
         self._apply_rt()

@@ -33,7 +33,7 @@ from hil.control.base import SpeedController
 from hil.node.faults import TxFaults
 from hil.node.intrusion import IntrusionMonitor
 from hil.node.speed_loop import CTRL_RECORD_FIELDS, ControllerState, SpeedLoop
-from hil.node.tx import EventList, TxPath, WindowMax
+from hil.node.tx import SLOTS_SKIPPED_MAX, EventList, TxPath, WindowMax
 
 __all__ = ["CtrlNode", "CycleTracker", "ControllerState", "SpeedLoop", "CTRL_RECORD_FIELDS", "CTRL_MESSAGES"]
 
@@ -44,12 +44,16 @@ _TIME_EPS = 1e-9
 
 
 class CycleTracker:
-    """Which plant cycle k a feedback frame belongs to.
+    """Which plant cycle k a feedback frame belongs to, and where the plant's cycle 0 is on this node's clock.
 
-    The 4-bit counter gives k modulo 16 exactly; in real time the clock says roughly how many cycles passed
-    since the previous feedback (the plant skips slots when it stalls, and sends no frame for them), so the
-    step is the value congruent to the counter delta that is nearest to the clock's count. In lock-step no
-    slot is ever skipped and the counter delta alone is exact.
+    ``Fb_Counter`` counts frames (+1 per transmitted frame) and ``Fb_SlotsSkipped`` says how many slots the
+    plant passed over since its previous feedback (saturating at 15), so an in-sequence frame belongs to
+    cycle k(previous) + counter step + slots skipped however late it arrives: a pause between the plant's
+    wake and its send no longer moves k. Where that is not enough (15 or more slots skipped, frames lost on
+    the way, a counter out of sequence or standing still), the clock decides: the plant's cycle k goes out
+    at ``origin + k * cycle_s`` or later, never earlier, where ``origin`` is the earliest ``t - k * cycle_s``
+    seen on a frame whose k was certain; k is the largest cycle not after the arrival, and never less than
+    the counter's own step.
     """
 
     def __init__(self, cycle_s: float, *, use_clock: bool) -> None:
@@ -57,32 +61,37 @@ class CycleTracker:
         self.use_clock = use_clock
         self.k = -1
         self.last_counter: int | None = None
-        self.last_time: float | None = None
         self.frozen = False
+        self.origin: float | None = None  # node time of the plant's cycle 0 (this node's cycle count)
 
-    def on_feedback(self, counter: int, t: float, *, in_sequence: bool = True) -> int:
+    def on_feedback(self, counter: int, t: float, *, slots_skipped: int = 0, in_sequence: bool = True) -> int:
         """Fold in a feedback frame with good CRC and DLC that arrived at ``t``; returns k.
 
         ``in_sequence`` False (the E2E check found the counter out of sequence): the counter cannot be
         trusted and the clock alone counts the cycles."""
-        if self.last_counter is None:
-            self.k = 0
+        if self.last_counter is None:  # the plant's first frame says how many slots came before it
+            self.k = slots_skipped
+            self._anchor(t)
         else:
             step = (counter - self.last_counter) % COUNTER_MODULO
             if step == 0:  # a repeated counter (stale frame): no cycle passed as far as we can tell
                 self.frozen = True
                 return self.k
-            if self.use_clock and self.last_time is not None:
-                elapsed = (t - self.last_time) / self.cycle_s
-                if self.frozen or not in_sequence:  # the sender's counter stood still or jumped: the clock
-                    step = max(1, round(elapsed))
-                else:
-                    step += COUNTER_MODULO * max(0, round((elapsed - step) / COUNTER_MODULO))
+            certain = in_sequence and not self.frozen and step == 1 and slots_skipped < SLOTS_SKIPPED_MAX
+            step = step + slots_skipped if in_sequence and not self.frozen else 1
+            if not certain and self.use_clock and self.origin is not None:
+                step = max(step, int((t - self.origin) / self.cycle_s + _TIME_EPS) - self.k)
             self.frozen = False
             self.k += step
+            if certain:
+                self._anchor(t)
         self.last_counter = counter
-        self.last_time = t
         return self.k
+
+    def _anchor(self, t: float) -> None:
+        origin = t - self.k * self.cycle_s
+        if self.origin is None or origin < self.origin:
+            self.origin = origin
 
 
 class CtrlNode:
@@ -112,8 +121,8 @@ class CtrlNode:
         self.frame_age_us = 0.0  # age of the newest feedback when handled (fed by the driver)
         self.next_status: float | None = None
         self.t_first = 0.0  # the first tick
-        self.t_origin: float | None = None  # the first feedback: scenario time 0
         self.t_last = 0.0  # the last frame or tick
+        self.t_ticked = float("-inf")  # the last tick
         self.status_phased = False
         self.status_ticks = self.status_misses = 0
         self.fb_frames = self.e2e_errors = 0
@@ -131,12 +140,20 @@ class CtrlNode:
         return self.loop.state
 
     def scenario_time(self, t: float) -> float:
-        """Node time ``t`` on the scenario's clock: since the first feedback (the plant's cycle 0 when this
-        node was there from the start). Every event, fault window and delay of this node uses it."""
-        return t - self.t_origin if self.t_origin is not None else 0.0
+        """Node time ``t`` on the plant's scenario clock (cycle k at ``k * cycle_s``; k counted from the first
+        feedback this node heard, the plant's cycle 0 when it was there from the start). The origin is the
+        earliest arrival less k cycles (:class:`CycleTracker`): a frame is never early, only late, so
+        anchoring on the first feedback alone put this clock early by that frame's lateness (measured 1.3 ms
+        when the plant's first cycle ran late: an event of the plant's cycle 1050 stamped 1.0488 s). Every
+        event, fault window and delay of this node uses it; it never runs backwards."""
+        origin = self.cycles.origin
+        return t - origin if origin is not None else 0.0
 
     def _event(self, t: float, text: str) -> None:
-        self.events.add(self.scenario_time(t), text)
+        """An event at node time ``t``, or at the last tick if that came later: a frame that arrived before a
+        tick but was handled after it (the tick found no valid feedback and said FAULT) changes the state
+        when it is handled, so its event is never stamped before the FAULT it ends (one clock, in order)."""
+        self.events.add(self.scenario_time(max(t, self.t_ticked)), text)
 
     # ------------------------------------------------------------------------------------------ receive
     def on_frame(self, msg: can.Message, t: float) -> list[can.Message]:
@@ -166,23 +183,43 @@ class CtrlNode:
             if state is E2EState.OK:
                 self.loop.on_speed_request(decoded.values)
                 self.request_doubtful = False
+                return self._standby(t)
             return []
         if self.request_doubtful:  # no answer (FAULT holds) until a speed request after the intrusion
             return []
         if decoded.name != "INV_Feedback":
             return []
         self.fb_frames += 1
-        if self.t_origin is None:
-            self.t_origin = t
         self.t_last = t
         if decoded.crc_ok and decoded.dlc_ok and decoded.counter is not None:
-            self.cycles.on_feedback(decoded.counter, t, in_sequence=state is not E2EState.WRONG_SEQUENCE)
+            self.cycles.on_feedback(decoded.counter, t, slots_skipped=int(decoded.values.get("Fb_SlotsSkipped", 0)),
+                                    in_sequence=state is not E2EState.WRONG_SEQUENCE)
         if state is not E2EState.OK:
             self.e2e_errors += 1
             return []
         return self._answer(decoded.values, decoded.counter or 0, t)
 
+    def _standby(self, t: float) -> list[can.Message]:
+        """A speed request that disables the drive (the plant's VCU announces the scenario's end with one):
+        stand-by with the safe command, and the feedback that stops then is no fault. One that enables it
+        again: INIT, and the next valid feedback starts the loop (bumpless)."""
+        loop = self.loop
+        if not loop.enabled and loop.state != ControllerState.STANDBY:
+            loop.state = ControllerState.STANDBY
+            self._event(t, "drive disabled by VCU_SpeedRequest: STANDBY, safe command")
+            return self._status_frames(t)
+        if loop.enabled and loop.state == ControllerState.STANDBY:
+            loop.state = ControllerState.INIT
+            self._event(t, "drive enabled by VCU_SpeedRequest: INIT")
+        return []
+
     def _answer(self, values: dict[str, Any], fb_counter: int, t: float) -> list[can.Message]:
+        if self.loop.state == ControllerState.STANDBY:  # answered with the safe command, no loop step
+            self.newest = (SAFE_COMMAND, fb_counter)
+            out = self.tx.release(self.scenario_time(t))
+            self._command(out, SAFE_COMMAND, fb_counter, self.scenario_time(t))
+            self.answered = True
+            return out
         was_fault = self.loop.state == ControllerState.FAULT
         cmd = self.loop.on_feedback(values, self.cycles.k)
         t_sim = self.scenario_time(t)
@@ -194,7 +231,7 @@ class CtrlNode:
         self.answered = True  # the next tick re-anchors the cyclic schedule on this answer
         self._phase_status(t)
         if was_fault:
-            self.recoveries.append(t_sim)
+            self.recoveries.append(self.scenario_time(max(t, self.t_ticked)))
             self._event(t, "valid feedback again: RUN")
         return out
 
@@ -225,6 +262,7 @@ class CtrlNode:
         """At node time ``t``: the status frames when due (missed slots skipped, never sent in a burst),
         then the feedback timeout (FAULT, zero command, a status frame saying so)."""
         out: list[can.Message] = []
+        self.t_ticked = max(self.t_ticked, t)
         if self.next_status is None:
             self.next_status = self.t_first = t
         if t >= self.next_status:
@@ -250,12 +288,14 @@ class CtrlNode:
         return out
 
     def _cyclic_command(self, t: float) -> list[can.Message]:
-        """MCU_CurrentCmd on the node's own 1 ms schedule when no answer went out: the newest command (RUN),
-        or the safe command (no valid feedback yet, FAULT, stand-by), answering the newest feedback."""
+        """MCU_CurrentCmd on the node's own 1 ms schedule when no answer went out: the newest command (RUN,
+        while the newest feedback frame was valid), or the safe command (no valid feedback yet, the newest
+        frame invalid, FAULT, stand-by), answering the newest valid feedback."""
         t_sim = self.scenario_time(t)
         out = self.tx.release(t_sim)
         echo = self.newest[1] if self.newest is not None else 0
-        if self.loop.state == ControllerState.RUN and self.newest is not None:
+        newest_valid = self.tracker.checkers["INV_Feedback"].last_state in (None, E2EState.OK)
+        if self.loop.state == ControllerState.RUN and self.newest is not None and newest_valid:
             self._command(out, self.newest[0], echo, t_sim)
         else:
             self._command(out, SAFE_COMMAND, echo, t_sim)

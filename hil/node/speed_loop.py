@@ -25,6 +25,7 @@ class ControllerState(IntEnum):
     INIT = 0
     RUN = 1
     FAULT = 2
+    STANDBY = 3  #: the VCU disabled the drive (a controlled end of scenario): safe command, no supervision
 
 
 class SpeedLoop:

@@ -98,7 +98,11 @@ def test_lockstep_frames_decode_with_valid_counters_and_crcs(lockstep_run, dbc, 
     frames = check_frames(run.can_log, dbc)
     assert set(frames) == {m.name for m in dbc.messages}, "every DBC message is on the bus"
     n = round(scenario.duration_s * 1000)
-    assert len(frames["INV_Feedback"]) == n and len(frames["MCU_CurrentCmd"]) == n
+    # n answers, then the controlled end: the VCU disables the drive, the controller's stand-by command
+    assert len(frames["INV_Feedback"]) == n and len(frames["MCU_CurrentCmd"]) == n + 1
+    assert frames["VCU_SpeedRequest"][-1][1]["SpeedReq_Enable"] == 0
+    assert frames["MCU_CurrentCmd"][-1][1]["CurrentCmd_Enable"] == 0
+    assert frames["MCU_Status"][-1][1]["CtrlSt_State"] == 3  # STANDBY
     bad = {}
     for name in frames:
         steps = _counter_steps(frames, dbc, name)
@@ -121,13 +125,14 @@ def test_lockstep_frames_decode_with_valid_counters_and_crcs(lockstep_run, dbc, 
 
 
 def test_realtime_frames_decode_with_valid_crcs(realtime_run, dbc):
-    """Real time: same checks of every frame; counters may jump where a slot was skipped, never repeat."""
+    """Real time: same checks of every frame; alive counters +1 on every frame, even where the plant skipped
+    a slot (Fb_SlotsSkipped says so, not the counter)."""
     run = realtime_run(0)
     frames = check_frames(run.can_log, dbc)
     assert set(frames) == {m.name for m in dbc.messages}, "every DBC message is on the bus"
     steps = {name: _counter_steps(frames, dbc, name) for name in frames}
-    repeats = {name: s.count(0) for name, s in steps.items() if s.count(0)}
-    assert not repeats, f"repeated alive counters (stale frames sent again): {repeats}"
+    off = {name: sorted(set(s) - {1}) for name, s in steps.items() if set(s) - {1}}
+    assert not off, f"alive counter steps other than +1 (a repeat is 0, a jump 2..15): {off}"
 
 
 def test_realtime_periods_match_gen_msg_cycle_time(held_realtime_run, dbc):

@@ -52,7 +52,8 @@ def test_lockstep_over_bus_reproduces_sim(controller, lockstep_run, sim_referenc
     plant, ctrl = run.stats("plant"), run.stats("ctrl")
     assert plant["result"] == "completed" and plant["cycles"] == n
     assert plant["stale_command_cycles"] == 0
-    assert plant["e2e"] == {"ok": n, "repeated": 0, "wrong_sequence": 0, "error": 0}
+    # n answers, and the stand-by command after the plant announced the scenario's end (in its own slot)
+    assert plant["e2e"] == {"ok": n + 1, "repeated": 0, "wrong_sequence": 0, "error": 0}
     assert plant["safe_state_entries_s"] == [] and ctrl["faults_s"] == []
     assert ctrl["e2e"]["repeated"] == ctrl["e2e"]["wrong_sequence"] == ctrl["e2e"]["error"] == 0
     assert ctrl["feedback_frames"] == n

@@ -289,14 +289,7 @@ def test_plant_resumes_when_a_frozen_controller_answers_again(frozen_run):
 
 
 @pytest.mark.timeout(60)
-@pytest.mark.parametrize("frozen", [
-    pytest.param("plant", marks=pytest.mark.xfail(strict=False, reason=(
-        "known limitation: when SIGSTOP lands between the plant's wake and its send, slot k's feedback goes "
-        "out a whole pause late with slot k's 4-bit counter; hil-ctrl's clock-based unwrap then counts 16 or 32 "
-        "cycles too many (a pause in the sleep itself is handled by DeadlineLoop.catch_up). Fix: carry the "
-        "cycle counter's high nibble in INV_Feedback's spare bits 60-63"))),
-    "ctrl",
-])
+@pytest.mark.parametrize("frozen", ["plant", "ctrl"])
 def test_controller_record_stays_on_the_plant_cycle_grid(frozen_run, frozen):
     """The controller's per-feedback record names, as its k, the plant cycle whose feedback it answered,
     whichever side stalled (merge() puts d_hat, s and the controller state on the plant's grid by k).

@@ -38,19 +38,25 @@ def test_fault_reaction_times(drill, new_bus_spec, tmp_path: Path) -> None:
     bound = (RESYNC_FRAMES + 1) * CYCLE_S if drill.watch == "plant" else 2 * CYCLE_S
     if drill.fault["kind"] == "delay":  # late frames still arrive for `value` ms after the fault ends
         bound += drill.fault["value"] * 1e-3
-    # (the controller's scenario clock starts at the arrival of the first feedback it heard, so its events
-    # can sit up to a cycle and a half before the plant's clock says: measured -0.6..-0.8 ms here)
-    assert -1.5 * CYCLE_S <= row["time_to_recovery_s"] <= bound + SLACK_S, row
-    # during the fault the rejected frames were never acted on: the inverter was SAFE (iq_ref 0) or the
-    # controller in FAULT for most of the window
+    # (both nodes' events are on the plant's clock: the controller's origin is its earliest feedback arrival
+    # less k cycles, so its events sit at or a little after the plant's, never a cycle before)
+    assert -0.5 * CYCLE_S <= row["time_to_recovery_s"] <= bound + SLACK_S, row
+    # during the fault the rejected frames were never acted on: the inverter applied no current (iq_ref 0):
+    # SAFE after a command fault; after a feedback fault the controller's cyclic safe command (gates
+    # disabled) or, where those commands answer stale feedback, SAFE
     import numpy as np
 
     out = tmp_path / f"try{attempt}"
     with np.load(out / "plant.npz") as rec:
         t, iq_ref, state = rec["t"], rec["iq_ref"], rec["inv_state"]
     window = (t >= FAULT_T + TIMEOUT_S + 2 * CYCLE_S) & (t < FAULT_T + FAULT_S)
-    if drill.watch == "plant" or drill.fault["kind"] != "delay":
+    if drill.watch == "plant":
         assert np.all(iq_ref[window] == 0.0) and np.all(state[window] == 2), "acted on a faulty frame"
+    elif drill.fault["kind"] != "delay":
+        # (the controller's cyclic repeat of its last command answers the last feedback before the fault,
+        # which the plant accepts for one more cycle (MAX_COMMAND_AGE_CYCLES): the window starts a cycle later)
+        window &= t >= FAULT_T + TIMEOUT_S + 3 * CYCLE_S
+        assert np.all(iq_ref[window] == 0.0), "acted on a command computed from faulty feedback"
 
 
 @pytest.mark.timeout(180)

@@ -135,7 +135,7 @@ def test_state_value_tables(db):
     ctrl = db.get_message_by_name("MCU_Status").get_signal_by_name("CtrlSt_State")
     assert inv.length == 3 and ctrl.length == 3
     assert {k: str(v) for k, v in inv.choices.items()} == {0: "INIT", 1: "RUN", 2: "SAFE", 3: "FAULT"}
-    assert {k: str(v) for k, v in ctrl.choices.items()} == {0: "INIT", 1: "RUN", 2: "FAULT"}
+    assert {k: str(v) for k, v in ctrl.choices.items()} == {0: "INIT", 1: "RUN", 2: "FAULT", 3: "STANDBY"}
 
 
 def test_fault_bits_documented(db):

@@ -38,8 +38,8 @@ class FakePlant:
         self.fb = codec.encoder("INV_Feedback")
         self.req = codec.encoder("VCU_SpeedRequest")
 
-    def feedback(self, speed: float = 900.0, **kw):
-        return self.fb.encode({"Fb_Speed": speed, "Fb_Iq": 3.0, "Fb_Id": 0.0}, **kw)
+    def feedback(self, speed: float = 900.0, skipped: int = 0, **kw):
+        return self.fb.encode({"Fb_Speed": speed, "Fb_Iq": 3.0, "Fb_Id": 0.0, "Fb_SlotsSkipped": skipped}, **kw)
 
     def request(self, rpm: float = 1000.0):
         return self.req.encode({"SpeedReq_Speed": rpm, "SpeedReq_Enable": 1})
@@ -120,9 +120,12 @@ def test_fault_on_invalid_feedback(rig):
     out = run(node, plant, range(20, 40), corrupt=True)
     assert node.state == ControllerState.FAULT
     assert node.e2e_errors == 20 and node.stats()["e2e"]["error"] == 20
-    cmds = of(out, "MCU_CurrentCmd")  # the newest valid command repeated until the timeout, then the safe one
-    fault_at = next(i for i, c in enumerate(cmds) if c["CurrentCmd_Enable"] == 0)
-    assert 4 <= fault_at <= 6 and all(c["CurrentCmd_Enable"] == 0 for c in cmds[fault_at:])
+    # one command per cycle; from the first invalid feedback on, the safe command (not the newest valid one:
+    # it would answer feedback the plant has since replaced), still echoing the newest valid feedback
+    cmds = of(out, "MCU_CurrentCmd")
+    assert len(cmds) == 20 and all(c["CurrentCmd_Enable"] == 0 and c["CurrentCmd_IqRef"] == 0 for c in cmds)
+    assert len({c["CurrentCmd_FbEcho"] for c in cmds}) == 1
+    assert node.stats()["faults_s"] == [pytest.approx(19 * CYCLE + TIMEOUT, abs=1.01 * CYCLE)]
 
 
 def test_status_timing_and_diag_at_their_cycle_times(rig):
@@ -171,3 +174,39 @@ def test_a_cyclic_sender_with_and_without_a_plant(rig):
     assert len({c["CurrentCmd_FbEcho"] for c in missing}) == 1  # the newest feedback, repeated
     counters = [c["CurrentCmd_Counter"] for _, c in sent]
     assert all((b - a) % 16 == 1 for a, b in zip(counters, counters[1:]))
+
+
+def test_a_disabled_drive_is_standby_not_fault_when_feedback_stops(rig):
+    """The plant's VCU announces a controlled end with SpeedReq_Enable 0: stand-by (said at once in
+    MCU_Status), the safe command, and no FAULT when the feedback then stops."""
+    node, plant = rig
+    node.on_frame(plant.request(1000.0), 0.0)
+    run(node, plant, range(0, 30))
+    assert node.state == ControllerState.RUN
+    end = node.on_frame(plant.req.encode({"SpeedReq_Speed": 1000.0, "SpeedReq_Enable": 0}), 0.030)
+    assert node.state == ControllerState.STANDBY
+    assert of(end, "MCU_Status")[-1]["CtrlSt_State"] == int(ControllerState.STANDBY)
+    out = run(node, plant, range(30, 100), feed=False)  # the plant has gone
+    assert node.state == ControllerState.STANDBY and node.stats()["faults_s"] == []
+    cmds = of(out, "MCU_CurrentCmd")
+    assert len(cmds) == 70 and all(c["CurrentCmd_Enable"] == 0 and c["CurrentCmd_IqRef"] == 0 for c in cmds)
+    texts = [e["text"] for e in node.stats()["events"]]
+    assert texts == ["drive disabled by VCU_SpeedRequest: STANDBY, safe command"]
+    # enabled again: the next valid feedback starts the loop
+    node.on_frame(plant.request(1000.0), 0.100)
+    cmds = of(node.on_frame(plant.feedback(), 0.101), "MCU_CurrentCmd")
+    assert node.state == ControllerState.RUN and cmds[0]["CurrentCmd_Enable"] == 1
+
+
+def test_a_frame_handled_after_a_fault_tick_is_stamped_after_the_fault(rig):
+    """A feedback that arrived (kernel stamp) before the tick that found the feedback timed out, but was
+    handled after it: its recovery is stamped at the tick, never before the FAULT it ends."""
+    node, plant = rig
+    run(node, plant, range(0, 20))
+    node.tick(0.0260)  # 19 ms + more than the 5 ms timeout: FAULT
+    assert node.state == ControllerState.FAULT
+    node.on_frame(plant.feedback(), 0.0255)  # arrived before that tick, handled after it
+    events = node.stats()["events"]
+    assert [e["text"].split(":")[-1].strip() for e in events] == ["FAULT, zero command", "RUN"]
+    assert events[1]["t"] >= events[0]["t"]
+    assert node.stats()["recoveries_s"][0] >= node.stats()["faults_s"][0]
