@@ -160,6 +160,9 @@ class PlantNode:
             self.fresh = True
         model = self.model
         if model.state == InverterState.SAFE:
+            if not v["CurrentCmd_Enable"]:  # a controller's safe command (FAULT, INIT, STANDBY) asks for no
+                self.resync_count = 0  # drive: nothing to resume to; counted as alive, not as a resync
+                return CmdVerdict.RESYNC
             self.resync_count += 1
             if self.resync_count < self.resync_frames:
                 return CmdVerdict.RESYNC

@@ -35,9 +35,9 @@ class FakeController:
         self.enc = codec.encoder("MCU_CurrentCmd")
         self.iq = iq
 
-    def command(self, echo: int, *, counter: int | None = None, iq: float | None = None):
+    def command(self, echo: int, *, counter: int | None = None, iq: float | None = None, enable: int = 1):
         values = {"CurrentCmd_IqRef": self.iq if iq is None else iq, "CurrentCmd_IdRef": 0.0,
-                  "CurrentCmd_Enable": 1, "CurrentCmd_FbEcho": echo}
+                  "CurrentCmd_Enable": enable, "CurrentCmd_FbEcho": echo}
         return self.enc.encode(values, counter=counter)
 
 
@@ -97,6 +97,22 @@ def test_resync_after_the_configured_number_of_valid_commands(rig):
     rec = node.trimmed_record()
     # commands counted towards the resync are not acted on; the one that ends SAFE is applied next cycle
     assert (rec["iq_ref"][20:20 + RESYNC] == 0).all() and rec["iq_ref"][20 + RESYNC] == 30.0
+
+
+def test_safe_commands_keep_the_inverter_safe_until_the_controller_enables_the_drive(rig):
+    """A controller in FAULT, INIT or STANDBY sends valid commands with the gates disabled (its cyclic safe
+    command): they count as a live controller, not towards the resync; enabled ones resume after RESYNC."""
+    node, ctrl = rig
+    for k in range(20):
+        cycle(node, k, lambda e: [ctrl.command(e)] if k < 5 else [])
+    assert node.state == InverterState.SAFE
+    for k in range(20, 40):
+        _, verdicts = cycle(node, k, lambda e: [ctrl.command(e, iq=0.0, enable=0)])
+        assert verdicts == [CmdVerdict.RESYNC] and node.state == InverterState.SAFE
+    assert node.stats()["resumes_s"] == [] and len(node.stats()["safe_state_entries_s"]) == 1  # alive: no timeout
+    for k in range(40, 40 + RESYNC):
+        cycle(node, k, lambda e: [ctrl.command(e)])
+    assert node.state == InverterState.RUN and node.stats()["resumes_s"] == [pytest.approx((40 + RESYNC - 1) * CYCLE)]
 
 
 def test_stale_echo_is_rejected_and_the_previous_feedback_is_accepted(rig):
