@@ -125,14 +125,18 @@ def test_lockstep_frames_decode_with_valid_counters_and_crcs(lockstep_run, dbc, 
 
 
 def test_realtime_frames_decode_with_valid_crcs(realtime_run, dbc):
-    """Real time: same checks of every frame; alive counters +1 on every frame, even where the plant skipped
-    a slot (Fb_SlotsSkipped says so, not the counter)."""
+    """Real time: same checks of every frame. In the plant's log its own frames' alive counters move on by 1
+    on every frame, even where it skipped a slot (Fb_SlotsSkipped says so, not the counter); the controller's
+    frames as received never repeat a counter (a jump is a frame the transport lost, counted in frames_lost)."""
     run = realtime_run(0)
     frames = check_frames(run.can_log, dbc)
     assert set(frames) == {m.name for m in dbc.messages}, "every DBC message is on the bus"
     steps = {name: _counter_steps(frames, dbc, name) for name in frames}
-    off = {name: sorted(set(s) - {1}) for name, s in steps.items() if set(s) - {1}}
-    assert not off, f"alive counter steps other than +1 (a repeat is 0, a jump 2..15): {off}"
+    own = {m.name for m in dbc.messages if set(m.senders) & {"PLANT", "VCU"}}
+    off = {name: sorted(set(s) - {1}) for name, s in steps.items() if name in own and set(s) - {1}}
+    assert not off, f"the plant's alive counters stepped by other than +1 (a repeat is 0, a jump 2..15): {off}"
+    repeats = {name: s.count(0) for name, s in steps.items() if s.count(0)}
+    assert not repeats, f"repeated alive counters (stale frames sent again): {repeats}"
 
 
 def test_realtime_periods_match_gen_msg_cycle_time(held_realtime_run, dbc):
