@@ -134,8 +134,9 @@ class PlantDaemon(DaemonBase):
             node.skip(k_done + 1, min(tick.k, n))  # missed slots first, supervised in their own (simulated) time
             self._drain()
             # a pause since the wake (catch-up, drain, a stall): the frame goes out for the slot the clock is
-            # in now, never a slot late; its Fb_SlotsSkipped says how many it follows on
-            k_wake, tick = min(tick.k, n), loop.catch_up(tick)
+            # in now, never a slot late; its Fb_SlotsSkipped says how many it follows on (the scenario itself
+            # starts with cycle 0, however long the first drain of frames queued before it took)
+            k_wake, tick = min(tick.k, n), loop.catch_up(tick) if k_done >= 0 else tick
             k = min(tick.k, n)
             node.skip(k_wake, k)
             if k >= n:  # the scenario's end passed during the pause: its last slots are simulated, unsent
