@@ -154,7 +154,8 @@ class PlantNode:
             self.stale_commands += 1
             self.resync_count = 0
             return CmdVerdict.STALE
-        self.last_valid_cmd = t
+        # a frame stamped before the newest valid one (a backlog drained late) never makes it older
+        self.last_valid_cmd = t if self.last_valid_cmd == math.inf else max(self.last_valid_cmd, t)
         fresh = echo == self.fb_counter
         if fresh:
             self.fresh = True
