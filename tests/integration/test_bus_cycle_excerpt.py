@@ -48,6 +48,7 @@ def test_a_120_s_cycle_excerpt_lockstep_over_the_bus_equals_hil_sim(new_bus_spec
     assert result["cycle"] == scenario_cycle_metrics(scenario, cfg, sim)  # `hil run --json`'s cycle object
     plant = json.loads((out / "plant.json").read_text())
     assert plant["result"] == "completed" and plant["cycles"] == n
-    assert plant["e2e"] == {"ok": n, "repeated": 0, "wrong_sequence": 0, "error": 0}
+    # n answers and the stand-by command after the plant announced the scenario's end (issue 10 item 4)
+    assert plant["e2e"] == {"ok": n + 1, "repeated": 0, "wrong_sequence": 0, "error": 0}
     assert plant["safe_state_entries_s"] == []
     assert result["timing"]["frames_lost"] == 0
