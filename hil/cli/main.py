@@ -98,7 +98,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     gain_set(args.gains, gains_file)[1].of(args.controller)  # validate the file, the set and its gains first
     from hil.config import load_plant_config
 
-    load_plant_config(Path(args.config) if args.config else None)
+    plant_cfg = load_plant_config(Path(args.config) if args.config else None)
+    if scenario.cycle is not None:  # a cycle excerpt outside its cycle fails here, before any process starts
+        from hil.cycles import scenario_cycle
+
+        scenario_cycle(scenario, plant_cfg)
     check_out_dir(Path(args.out))
     opts = RunOptions(scenario=scenario, scenario_arg=args.scenario, controller=args.controller,
                       gains=args.gains, gains_file=gains_file, bus=args.bus, lockstep=args.lockstep,
@@ -128,6 +132,8 @@ def _print_run(result: dict) -> None:
     load = "n/a (lock-step)" if t["bus_load_pct"] is None else f"{t['bus_load_pct']} %"
     print(f"  deadline misses {t['deadline_misses']}, frames lost {t['frames_lost']}, bus load {load} "
           f"({result['can']['profile']}; worst case of the DBC {result['can']['worst_case_load_pct']} %)")
+    if "cycle" in result:
+        print("  cycle: " + ", ".join(f"{k} {v}" for k, v in result["cycle"].items()))
     for key, path in result["outputs"].items():
         print(f"  {key}: {path}")
     v = result["verdict"]
@@ -179,7 +185,8 @@ def _cmd_report(args: argparse.Namespace) -> int:
     check_out_dir(Path(args.out))
     controllers = [c.strip() for c in args.controllers.split(",") if c.strip()] if args.controllers else None
     path = write_report(Path(args.out), progress=not args.quiet, controllers=controllers,
-                        gains_file=Path(args.gains_file) if args.gains_file else None)
+                        gains_file=Path(args.gains_file) if args.gains_file else None,
+                        vehicle=[] if args.no_vehicle else None, full_cycles=not args.cycle_excerpts)
     print(f"report: {path}")
     return EXIT_OK
 
@@ -250,13 +257,20 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("report", help="every paper scenario x every controller, both gain sets -> report.md",
                        description="Run every paper scenario with every controller in both gain sets "
-                                   "(paper-style and fair) and write report.md with Table 2 and figures.")
+                                   "(paper-style and fair), and every vehicle scenario and drive cycle with "
+                                   "every controller (fair gains), and write report.md with Table 2, the "
+                                   "vehicle section and figures.")
     p.add_argument("--out", metavar="DIR", default="out/report", help="output directory (default: out/report)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.add_argument("--controllers", default=None, metavar="LIST",
                    help="comma-separated controllers (default: every registered one)")
     p.add_argument("--gains-file", default=None, metavar="FILE",
                    help="gain sets YAML with the sets 'paper' and 'fair' (default: config/controllers.yaml)")
+    p.add_argument("--cycle-excerpts", action="store_true",
+                   help="vehicle section: one demanding excerpt of each drive cycle instead of the whole cycles "
+                        "(hil.cycles.DEMANDING_EXCERPTS; for the node path, where whole cycles take minutes)")
+    p.add_argument("--no-vehicle", action="store_true",
+                   help="skip the vehicle section (vehicle-* scenarios and drive cycles)")
     add_plugin_arg(p)
     p.set_defaults(func=_cmd_report)
 
