@@ -16,7 +16,7 @@ import numpy as np
 from numba import njit
 
 from hil.config import PlantConfig
-from hil.plant.loads.vehicle import gear_load
+from hil.plant.loads.vehicle import gear_torque, road_force
 
 RAD_S_PER_RPM = math.pi / 30.0
 
@@ -32,14 +32,15 @@ def _drive(lp, ref_w, grade, dt, j, b, grid_w, t_lo, t_hi):  # noqa: ANN001, ANN
         target = ref_w[min(k + 1, n - 1)]
         lo = np.interp(abs(w), grid_w, t_lo)
         hi = np.interp(abs(w), grid_w, t_hi)
-        tl, j_eq = gear_load(lp, w, 0.0, grade[k], j, b)
+        ft = road_force(w * lp.rw / lp.gear, grade[k], lp.mass, lp.cr, lp.cd, lp.area, lp.rho, lp.g)
+        tl, j_eq, _ = gear_torque(lp, w, 0.0, ft, j, b)
         need = j_eq * (target - w) / dt + tl + b * w
         if lo <= need <= hi:
             w = target
             continue
         te = min(max(need, lo), hi)
         limited[k] = True
-        tl, j_eq = gear_load(lp, w, te, grade[k], j, b)
+        tl, j_eq, _ = gear_torque(lp, w, te, ft, j, b)
         w = w + dt * (te - tl - b * w) / j_eq
     return speed, limited
 
