@@ -28,7 +28,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     if args.out:
         check_out_dir(Path(args.out))
     signals, why_nodes, react, model = _sim_signals(scenario, args.controller, gains, plant_cfg,
-                                                    dbc_path(args.dbc, args.fd), nodes=scenario.cycle is not None)
+                                                    dbc_path(args.dbc, args.fd))
     metrics = compute_metrics(signals, scenario, has_observer=has_observer(args.controller))
     if args.out:
         out = Path(args.out)
@@ -67,20 +67,16 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _sim_signals(scenario, controller, gains, plant_cfg, dbc, nodes=False):  # noqa: ANN001, ANN202
+def _sim_signals(scenario, controller, gains, plant_cfg, dbc):  # noqa: ANN001, ANN202
     """The run on the compiled path (:mod:`hil.compiled`, bit-identical to the nodes, no protocol reactions in
-    a run it applies to), or on the Python nodes where it does not or ``nodes`` asks for them (a cycle's
-    energy ledger reads the plant model's state and series): (signals, why the nodes ran or None, the
-    nodes' reactions, the plant model or None)."""
+    a run it applies to), or on the Python nodes where it does not: (signals, why the nodes ran or None, the
+    nodes' reactions, the plant model at the end: what a cycle's energy ledger reads)."""
     from hil.app.sim import default_codec, reactions, simulate_nodes
-    from hil.compiled import simulate_or_reason
+    from hil.compiled import compiled_run
 
-    if nodes:
-        why = "the energy ledger of a drive cycle reads the plant model's state (Python nodes)"
-    else:
-        signals, why = simulate_or_reason(scenario, controller, gains, plant_cfg, dbc=dbc)
-        if signals is not None:
-            return signals, None, {}, None
+    run, why = compiled_run(scenario, controller, gains, plant_cfg, dbc=dbc)
+    if run is not None:
+        return run[0], None, {}, run[1]
     signals, plant, ctrl = simulate_nodes(scenario, controller, gains, plant_cfg, codec=default_codec(dbc))
     return signals, why, reactions(plant, ctrl), plant.model
 

@@ -19,18 +19,19 @@ from pathlib import Path
 import numpy as np
 
 from hil.canbus.codec import dbc_path
-from hil.compiled.inputs import (QUANTISED, LockstepInputs, build_inputs, dbc_facts, has_bus_faults,
-                                 varying_dc_link)
-from hil.compiled.loop import N_CTRL_FIELDS, N_PLANT_FIELDS, NL, OK, OUT_OF_RANGE, run_batch, run_lockstep
+from hil.compiled.inputs import QUANTISED, LockstepInputs, build_inputs, dbc_facts, has_bus_faults
+from hil.compiled.loop import (N_CTRL_FIELDS, N_PLANT_FIELDS, NL, OK, OUT_OF_RANGE, P_ENERGY, run_batch,
+                               run_lockstep)
 from hil.config import GainSet, PlantConfig, Scenario
 from hil.errors import DbcError
 from hil.node.ctrl import CTRL_RECORD_FIELDS
 from hil.node.plant import RECORD_FIELDS
+from hil.node.plant_model import PlantModel
 from hil.plant.system import NX
 from hil.record.signals import merge
 
 __all__ = ["BatchMember", "build_inputs", "has_bus_faults", "run_checked", "simulate_batch",
-           "simulate_compiled", "simulate_or_reason"]
+           "simulate_compiled", "simulate_or_reason", "compiled_run", "run_model"]
 
 if len(RECORD_FIELDS) != N_PLANT_FIELDS or len(CTRL_RECORD_FIELDS) != N_CTRL_FIELDS:
     raise ImportError("hil.compiled.loop writes a record layout that hil.node no longer has; update it")
@@ -46,17 +47,39 @@ def _signals(plant_rows: np.ndarray, ctrl_rows: np.ndarray, inp: LockstepInputs)
 def run_checked(inp: LockstepInputs) -> dict[str, np.ndarray]:
     """Run prepared inputs; DbcError naming the signal and the time if a frame value left its DBC range
     (the nodes clamp it to the range; the kernel does not model that and stops)."""
+    return run_model(inp)[0]
+
+
+def run_model(inp: LockstepInputs) -> tuple[dict[str, np.ndarray], PlantModel]:
+    """:func:`run_checked`, and the inputs' plant model at the end of the run, as the nodes leave theirs
+    (state, parameters after the scenario's events, energy series): what the energy ledger reads."""
     n = len(inp.t)
     plant_rows = np.zeros((n, N_PLANT_FIELDS))
     ctrl_rows = np.zeros((n, N_CTRL_FIELDS))
-    done, status = run_lockstep(inp.machine.copy(), inp.drive.copy(), inp.load_rec, np.zeros(NX), inp.t,
-                                inp.ref, inp.load, inp.grade, inp.ev_k, inp.ev_v, inp.sf, inp.noise, inp.law,
-                                inp.q, inp.cycle_s, inp.vcu_period, plant_rows, ctrl_rows)
+    every = int(inp.periods[P_ENERGY])
+    energy_x = np.zeros((n // every + (1 if n % every else 0), NX))
+    machine, drive, x = inp.machine.copy(), inp.drive.copy(), np.zeros(NX)
+    done, status = run_lockstep(machine, drive, inp.load_rec, x, inp.t, inp.ref, inp.load, inp.grade, inp.ev_k,
+                                inp.ev_v, inp.sf, inp.noise, inp.law.copy(), inp.q, inp.cycle_s, inp.periods,
+                                plant_rows, ctrl_rows, energy_x)
     if status != OK:
         raise DbcError(out_of_range_text(status, done * inp.cycle_s))
-    return _signals(plant_rows, ctrl_rows, inp)
+    return _signals(plant_rows, ctrl_rows, inp), _finished(inp, machine, drive, x, energy_x)
 
 
+def _finished(inp: LockstepInputs, machine: np.ndarray, drive: np.ndarray, x: np.ndarray,
+              energy_x: np.ndarray) -> PlantModel:
+    """The inputs' plant model holding what PlantModel.advance would have left after every cycle."""
+    model = inp.model
+    p = model.plant
+    p.x[:], p.machine[:] = x, machine
+    p.drive["vmax"] = drive["vmax"]  # the scenario's Vdc events (the firmware fields stay the model's)
+    rows = model._energy_rows  # noqa: SLF001  (PlantModel._sample_energy's layout, held by the equality test)
+    m = len(energy_x)
+    rows[:m, 0] = np.minimum(np.arange(1, m + 1) * inp.periods[P_ENERGY], len(inp.t)) * inp.cycle_s
+    rows[:m, 1:] = energy_x[:, model._energy_slots]  # noqa: SLF001
+    model._n_energy, model.k = m, len(inp.t)  # noqa: SLF001
+    return model
 def out_of_range_text(status: int, t_s: float) -> str:
     msg, sig = QUANTISED[status - OUT_OF_RANGE]
     return f"{msg}: signal {sig} left its DBC range at t = {t_s:.3f} s"
@@ -82,19 +105,25 @@ def simulate_or_reason(scenario: Scenario, controller: str, gains: GainSet, plan
                        dbc: Path | None = None) -> tuple[dict[str, np.ndarray] | None, str | None]:
     """(signals, None) of the compiled run, or (None, why the compiled loop does not apply): the caller
     runs the Python nodes then and says why."""
+    run, why = compiled_run(scenario, controller, gains, plant_cfg, nominal_cfg, dbc)
+    return (None if run is None else run[0]), why
+
+
+def compiled_run(scenario: Scenario, controller: str, gains: GainSet, plant_cfg: PlantConfig,
+                 nominal_cfg: PlantConfig | None = None, dbc: Path | None = None
+                 ) -> tuple[tuple[dict[str, np.ndarray], PlantModel] | None, str | None]:
+    """((signals, the plant model at the end: :func:`run_model`), None), or (None, why the compiled loop
+    does not apply)."""
     if has_bus_faults(scenario):
         return None, "the scenario injects bus faults, which only the Python nodes model"
-    if varying_dc_link(scenario):
-        return None, ("a battery or a Vdc event: the controllers' envelope follows the Vdc INV_Status reports, "
-                      "which the compiled laws do not model yet")
     if dbc_facts(dbc) is None:
-        return None, (f"{dbc_path(dbc).name}: a loop signal is not linear or VCU_SpeedRequest is not sent "
-                      "in phase 0")
+        return None, (f"{dbc_path(dbc).name}: a loop signal is not linear or the plant's frame schedule is "
+                      "not the one the compiled loop follows")
     inp = build_inputs(scenario, controller, gains, plant_cfg, nominal_cfg, dbc)
     if inp is None:
         return None, f"controller {controller!r} has no compiled law (a plugin or a subclass)"
     try:
-        return run_checked(inp), None
+        return run_model(inp), None
     except DbcError as exc:
         return None, f"{exc} (the nodes' transmit path clamps it)"
 
@@ -132,7 +161,7 @@ def simulate_batch(members: Sequence[BatchMember]) -> list[dict[str, np.ndarray]
         return results
     inp = [built[i] for i in idx]
     first = inp[0]
-    if any(len(b.t) != len(first.t) or b.cycle_s != first.cycle_s or b.vcu_period != first.vcu_period
+    if any(len(b.t) != len(first.t) or b.cycle_s != first.cycle_s or not np.array_equal(b.periods, first.periods)
            or not np.array_equal(b.q, first.q) for b in inp):
         raise ValueError("simulate_batch: members must share duration, cycle rate and DBC")
     m, n = len(inp), len(first.t)
@@ -148,8 +177,8 @@ def simulate_batch(members: Sequence[BatchMember]) -> list[dict[str, np.ndarray]
     run_batch(np.stack([b.machine for b in inp]), np.stack([b.drive for b in inp]),
               np.stack([b.load_rec for b in inp]), np.zeros((m, NX)), first.t, np.stack([b.ref for b in inp]),
               np.stack([b.load for b in inp]), np.stack([b.grade for b in inp]), ev_k, ev_v, n_ev, sf, n_sf,
-              noise, np.stack([b.law for b in inp]).reshape(m, NL), first.q, first.cycle_s, first.vcu_period,
-              plant_rows, ctrl_rows, status)
+              noise, np.stack([b.law for b in inp]).reshape(m, NL), first.q, first.cycle_s, first.periods,
+              plant_rows, ctrl_rows, np.zeros((m, n // int(first.periods[P_ENERGY]) + 1, NX)), status)
     for j, i in enumerate(idx):
         if status[j, 1] == OK:
             results[i] = _signals(plant_rows[j], ctrl_rows[j], inp[j])

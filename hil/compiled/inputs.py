@@ -16,48 +16,57 @@ import numpy as np
 
 from hil.canbus.codec import Codec, dbc_path
 from hil.compiled.loop import (L_A0, L_C, L_ENV, L_FLUX, L_IMAX, L_J0, L_K1, L_K3, L_KI, L_KIND, L_KP, L_L1,
-                               L_L2, L_LD, L_LQ, L_OBS, L_PHI, L_PHI0, L_PP, L_RS, L_SIGN, L_TS, L_VENV, LAW_PI,
-                               LAW_SMC, NL, NQ, Q_CMD_ID, Q_CMD_IQ, Q_FB_ID, Q_FB_IQ, Q_FB_SPEED, Q_REQ_SPEED,
-                               SF_NOISE, SF_OFFSET, SF_STUCK)
+                               L_L2, L_LD, L_LQ, L_MARGIN, L_OBS, L_PHI, L_PHI0, L_PP, L_RS, L_SIGN, L_TS, L_VDC,
+                               L_VENV, LAW_PI, LAW_SMC, NL, NQ, Q_CMD_ID, Q_CMD_IQ, Q_FB_ID, Q_FB_IQ, Q_FB_SPEED,
+                               Q_REQ_SPEED, Q_ST_VDC, SF_NOISE, SF_OFFSET, SF_STUCK)
 from hil.config import BUS_FAULTS, GainSet, PlantConfig, Scenario
 from hil.control import make_controller, nominal_model
 from hil.control.pi import PiController
 from hil.control.smc import SmcController
 from hil.node.plant import PLANT_MESSAGES
-from hil.node.plant_model import PlantModel
+from hil.node.plant_model import ENERGY_EVERY, PlantModel
 from hil.plant.system import drive_record
 
 #: (message, signal) of each quantiser row of the loop
 QUANTISED = {Q_FB_SPEED: ("INV_Feedback", "Fb_Speed"), Q_FB_IQ: ("INV_Feedback", "Fb_Iq"),
              Q_FB_ID: ("INV_Feedback", "Fb_Id"), Q_CMD_IQ: ("MCU_CurrentCmd", "CurrentCmd_IqRef"),
              Q_CMD_ID: ("MCU_CurrentCmd", "CurrentCmd_IdRef"),
-             Q_REQ_SPEED: ("VCU_SpeedRequest", "SpeedReq_Speed")}
+             Q_REQ_SPEED: ("VCU_SpeedRequest", "SpeedReq_Speed"), Q_ST_VDC: ("INV_Status", "InvSt_Vdc")}
 #: the drive group's firmware fields (current-loop gains and its nominal machine): they keep the nominal
 #: values when the true machine differs; the rest of the group (DC link, current limit, timing) is hardware
 FIRMWARE_FIELDS = ("kpd", "kid", "kpq", "kiq", "ld0", "lq0", "flux0", "pp0", "rs0", "decouple")
 SENSOR_KINDS = {"speed-offset": SF_OFFSET, "speed-noise": SF_NOISE, "speed-stuck": SF_STUCK}
 
-_dbc_cache: dict[tuple[str, int, int], tuple[np.ndarray, int] | None] = {}
+_dbc_cache: dict[tuple[str, int, int], tuple[np.ndarray, float, float] | None] = {}
 
 
-def dbc_facts(dbc: Path | None = None) -> tuple[np.ndarray, int] | None:
-    """The loop's quantiser rows and VCU_SpeedRequest's period in cycles of ``cycle_hz``-free form (its
-    GenMsgCycleTime [s]) from the DBC, cached per file path, size and mtime; None if a loop signal is not
-    linear or the speed request is not sent in phase 0 (the compiled loop then does not apply)."""
+def _schedule_fits() -> bool:
+    """The plant's frame schedule the loop assumes: the speed request in phase 0, before the feedback, and
+    INV_Status (whose Vdc the controller's envelope follows) after it."""
+    order = list(PLANT_MESSAGES)
+    return (PLANT_MESSAGES.get("VCU_SpeedRequest") == 0 and "INV_Status" in PLANT_MESSAGES
+            and order.index("VCU_SpeedRequest") < order.index("INV_Feedback") < order.index("INV_Status"))
+
+
+def dbc_facts(dbc: Path | None = None) -> tuple[np.ndarray, float, float] | None:
+    """The loop's quantiser rows and the GenMsgCycleTime [s] of VCU_SpeedRequest and INV_Status from the DBC,
+    cached per file path, size and mtime; None if a loop signal is not linear or the plant's frame schedule
+    is not the one the loop assumes (the compiled loop then does not apply)."""
     dbc = dbc_path(dbc)
     st = dbc.stat()
     key = (str(dbc), st.st_size, st.st_mtime_ns)
     if key not in _dbc_cache:
         codec = Codec(dbc)
         q = np.zeros((NQ, 4))
-        facts: tuple[np.ndarray, int] | None = (q, codec.cycle_time_s("VCU_SpeedRequest"))
+        facts: tuple[np.ndarray, float, float] | None = (q, codec.cycle_time_s("VCU_SpeedRequest"),
+                                                          codec.cycle_time_s("INV_Status"))
         for row, (msg, sig) in QUANTISED.items():
             terms = codec.quantiser(msg).linear_terms(sig)
             if terms is None:
                 facts = None
                 break
             q[row] = terms
-        if PLANT_MESSAGES.get("VCU_SpeedRequest") != 0:
+        if not _schedule_fits():
             facts = None
         _dbc_cache[key] = facts
     return _dbc_cache[key]
@@ -81,7 +90,8 @@ class LockstepInputs:
     law: np.ndarray
     q: np.ndarray
     cycle_s: float
-    vcu_period: int
+    periods: np.ndarray  # hil.compiled.loop.P_*: the frame schedule and the energy series' sampling
+    model: PlantModel  # the plant model the inputs come from: it takes the run's end state (finish_model)
     vehicle_speed: Callable[[np.ndarray], np.ndarray]
     load_name: str = "bench"  # the scenario's load model (the controller's nominal inertia includes it)
 
@@ -100,6 +110,7 @@ def controller_law(controller: object) -> np.ndarray | None:
     env = m.machine
     if env is not None:  # the terms of NominalModel.iq_limits, computed the same way
         law[L_ENV], law[L_VENV] = 1.0, env.vdc_v / math.sqrt(3.0) * (1.0 - env.voltage_margin)
+        law[L_VDC], law[L_MARGIN] = env.vdc_v, env.voltage_margin
         law[L_RS], law[L_LD], law[L_LQ], law[L_FLUX] = env.rs_ohm, env.ld_h, env.lq_h, env.flux_wb
         law[L_PP] = float(env.pole_pairs)
     if type(controller) is PiController:
@@ -115,12 +126,6 @@ def controller_law(controller: object) -> np.ndarray | None:
             law[L_OBS], law[L_L1], law[L_L2], law[L_PHI0] = 1.0, obs.l1, obs.l2, obs.phi0
         return law
     return None
-
-
-def varying_dc_link(scenario: Scenario) -> bool:
-    """A battery or a Vdc event: the nodes' controllers follow the Vdc INV_Status reports (every 10 ms), the
-    compiled laws keep the configured one (not modelled yet)."""
-    return scenario.dc_source == "battery" or any(e.vdc_v is not None for e in scenario.params)
 
 
 def build_inputs(scenario: Scenario, controller: str, gains: GainSet, plant_cfg: PlantConfig,
@@ -144,9 +149,9 @@ def plant_inputs(scenario: Scenario, plant_cfg: PlantConfig, nominal_cfg: PlantC
     """Everything but the controller (``law`` empty); None where the compiled loop does not apply.
     ``dbc``: the DBC whose quantisation the frames get (default :func:`hil.canbus.codec.dbc_path`)."""
     facts = dbc_facts(dbc)
-    if facts is None or has_bus_faults(scenario) or varying_dc_link(scenario):
+    if facts is None or has_bus_faults(scenario):
         return None
-    q, vcu_period_s = facts
+    q, vcu_period_s, status_period_s = facts
     node = PlantModel(plant_cfg, scenario)
     plant = node.plant
     drive = plant.drive.copy()
@@ -174,6 +179,8 @@ def plant_inputs(scenario: Scenario, plant_cfg: PlantConfig, nominal_cfg: PlantC
                           t=np.asarray(sched.t, dtype=float), ref=np.array(sched.speed_ref_rpm),
                           load=np.array(sched.load_torque_nm), grade=np.array(sched.grade_pct), ev_k=ev_k,
                           ev_v=ev_v, sf=sf, noise=noise, law=np.zeros(0), q=q, cycle_s=sched.cycle_s,
-                          vcu_period=round(vcu_period_s / sched.cycle_s),
+                          periods=np.array([round(vcu_period_s / sched.cycle_s),
+                                            round(status_period_s / sched.cycle_s), PLANT_MESSAGES["INV_Status"],
+                                            ENERGY_EVERY], dtype=np.int64), model=node,
                           vehicle_speed=(lambda w: to_kmh(plant_cfg, w)) if to_kmh is not None else np.zeros_like,
                           load_name=scenario.load)

@@ -30,19 +30,27 @@ from hil.control.smc import smc_law
 from hil.control.smdo import smdo_law
 from hil.plant.envelope import iq_limits
 from hil.plant.loads import NU, U_GRADE, U_TORQUE
+from hil.plant.battery import ocv
+from hil.plant.state import X_T, X_VDC
 from hil.plant.system import RPM_PER_RAD_S, X_ID, X_IQ, X_TE, X_TL, X_VLIM, X_W, run_cycle
 
 RAD_S_PER_RPM = 2.0 * math.pi / 60.0
 
 # quantiser rows
-Q_FB_SPEED, Q_FB_IQ, Q_FB_ID, Q_CMD_IQ, Q_CMD_ID, Q_REQ_SPEED, NQ = range(7)
+Q_FB_SPEED, Q_FB_IQ, Q_FB_ID, Q_CMD_IQ, Q_CMD_ID, Q_REQ_SPEED, Q_ST_VDC, NQ = range(8)
+# the frame schedule (``periods``): VCU_SpeedRequest's period, INV_Status's period and phase [cycles], and how
+# often the plant model samples its energy series (hil.node.plant_model.ENERGY_EVERY)
+P_VCU, P_STATUS, P_STATUS_PHASE, P_ENERGY, NP = range(5)
+# a measured DC voltage this close to the controller's changes nothing (hil.control.base.VDC_DEADBAND_V)
+VDC_DEADBAND_V = 0.05
 # the controller: kind and its parameters
 #: ... and the nominal machine of its envelope limit (``envelope`` 0: +-i_max alone; ``v_env``: the voltage
 #: radius NominalModel.iq_limits uses, Vdc/sqrt(3) (1 - margin))
+#: (``vdc``, ``margin``: the DC voltage the envelope is at, which follows INV_Status, and the voltage margin)
 LAW_FIELDS = ("kind", "kp", "ki", "c", "k1", "k3", "phi", "use_sign", "observer", "l1", "l2", "phi0",
-              "a0", "ts", "i_max", "j0", "envelope", "v_env", "rs", "ld", "lq", "flux", "pp")
+              "a0", "ts", "i_max", "j0", "envelope", "v_env", "rs", "ld", "lq", "flux", "pp", "vdc", "margin")
 (L_KIND, L_KP, L_KI, L_C, L_K1, L_K3, L_PHI, L_SIGN, L_OBS, L_L1, L_L2, L_PHI0, L_A0, L_TS, L_IMAX, L_J0,
- L_ENV, L_VENV, L_RS, L_LD, L_LQ, L_FLUX, L_PP, NL) = range(24)
+ L_ENV, L_VENV, L_RS, L_LD, L_LQ, L_FLUX, L_PP, L_VDC, L_MARGIN, NL) = range(26)
 LAW_PI, LAW_SMC = 0, 1
 # sensor faults
 SF_OFFSET, SF_NOISE, SF_STUCK = 0, 1, 2
@@ -129,11 +137,35 @@ def control_step(law: np.ndarray, cs: np.ndarray, speed_ref: float, speed: float
 
 
 @njit(cache=True)
+def plant_vdc(drive: np.ndarray, x: np.ndarray) -> float:
+    """Plant.vdc_v, INV_Status's InvSt_Vdc: the battery's terminals at its last current (its open-circuit
+    voltage before the first step), or the supply's."""
+    d = drive[0]
+    if d.battery > 0.5:
+        return x[X_VDC] if x[X_T] > 0.0 else ocv(d, d.soc0)
+    return d.vmax * math.sqrt(3.0)
+
+
+@njit(cache=True)
+def follow_vdc(law: np.ndarray, vdc: float, memo: np.ndarray) -> None:
+    """SpeedLoop.on_status (NominalModel.at_vdc): the controller's envelope moves to the measured DC voltage
+    unless that is within the deadband of the one it has; the remembered limits are of the old one."""
+    if law[L_ENV] == 0.0 or abs(vdc - law[L_VDC]) < VDC_DEADBAND_V:
+        return
+    law[L_VDC] = vdc
+    law[L_VENV] = vdc / math.sqrt(3.0) * (1.0 - law[L_MARGIN])
+    memo[:, 0] = np.nan
+
+
+@njit(cache=True)
 def run_lockstep(machine: np.ndarray, drive: np.ndarray, load_rec: np.ndarray, x: np.ndarray, t: np.ndarray,
                  ref: np.ndarray, load: np.ndarray, grade: np.ndarray, ev_k: np.ndarray, ev_v: np.ndarray,
                  sf: np.ndarray, noise: np.ndarray, law: np.ndarray, q: np.ndarray, cycle_s: float,
-                 vcu_period: int, plant_rows: np.ndarray, ctrl_rows: np.ndarray) -> tuple[int, int]:
-    """Run every cycle of ``t`` in place (``x`` the plant state, rows the records); (cycles done, status)."""
+                 periods: np.ndarray, plant_rows: np.ndarray, ctrl_rows: np.ndarray,
+                 energy_x: np.ndarray) -> tuple[int, int]:
+    """Run every cycle of ``t`` in place (``x`` the plant state, ``law`` the controller's, rows the records,
+    ``energy_x`` the plant state after every ``periods[P_ENERGY]``-th cycle and the last); (cycles done,
+    status)."""
     n = t.shape[0]
     cs = np.zeros(3)
     sensor = np.zeros(3)
@@ -143,9 +175,10 @@ def run_lockstep(machine: np.ndarray, drive: np.ndarray, load_rec: np.ndarray, x
     n_ev = ev_k.shape[0]
     i_ev = 0
     u = np.zeros(NU)
+    i_energy = 0
     memo = np.full((LIMIT_MEMO_LONG if n > LONG_RUN_CYCLES else LIMIT_MEMO_SHORT, 3), np.nan)
     for k in range(n):
-        if k % vcu_period == 0:  # VCU_SpeedRequest
+        if k % periods[P_VCU] == 0:  # VCU_SpeedRequest
             speed_ref_c, ok = quantise(ref[k], q, Q_REQ_SPEED)
             if not ok:
                 return k, OUT_OF_RANGE + Q_REQ_SPEED
@@ -171,6 +204,11 @@ def run_lockstep(machine: np.ndarray, drive: np.ndarray, load_rec: np.ndarray, x
         cmd_id, ok2 = quantise(0.0, q, Q_CMD_ID)
         if not (ok1 and ok2):
             return k, OUT_OF_RANGE + (Q_CMD_IQ if not ok1 else Q_CMD_ID)
+        if k % periods[P_STATUS] == periods[P_STATUS_PHASE]:  # INV_Status, after INV_Feedback: the next step's
+            vdc, ok = quantise(plant_vdc(drive, x), q, Q_ST_VDC)
+            if not ok:
+                return k, OUT_OF_RANGE + Q_ST_VDC
+            follow_vdc(law, vdc, memo)
         while i_ev < n_ev and ev_k[i_ev] == k:  # the plant node's parameter event of cycle k
             parameter_event(machine, drive, ev_v[i_ev])
             i_ev += 1
@@ -179,6 +217,9 @@ def run_lockstep(machine: np.ndarray, drive: np.ndarray, load_rec: np.ndarray, x
         advance(machine, drive, load_rec, x, u, plant_rows, k, t[k], ref[k], grade[k], iq_cmd, id_cmd)
         iq_cmd = cmd_iq
         id_cmd = cmd_id
+        if (k + 1) % periods[P_ENERGY] == 0 or k + 1 == n:  # PlantModel._sample_energy
+            energy_x[i_energy] = x
+            i_energy += 1
     return n, OK
 
 
@@ -228,12 +269,12 @@ def advance(machine: np.ndarray, drive: np.ndarray, load_rec: np.ndarray, x: np.
 def run_batch(machine: np.ndarray, drive: np.ndarray, load_rec: np.ndarray, x: np.ndarray, t: np.ndarray,
               ref: np.ndarray, load: np.ndarray, grade: np.ndarray, ev_k: np.ndarray, ev_v: np.ndarray,
               n_ev: np.ndarray, sf: np.ndarray, n_sf: np.ndarray, noise: np.ndarray, law: np.ndarray,
-              q: np.ndarray, cycle_s: float, vcu_period: int, plant_rows: np.ndarray, ctrl_rows: np.ndarray,
-              status: np.ndarray) -> None:
+              q: np.ndarray, cycle_s: float, periods: np.ndarray, plant_rows: np.ndarray, ctrl_rows: np.ndarray,
+              energy_x: np.ndarray, status: np.ndarray) -> None:
     """:func:`run_lockstep` for every member (first axis) in parallel; ``status[i]`` = (cycles, code)."""
     for i in prange(x.shape[0]):
         done, code = run_lockstep(machine[i], drive[i], load_rec[i], x[i], t, ref[i], load[i], grade[i],
                                   ev_k[i, : n_ev[i]], ev_v[i, : n_ev[i]], sf[i, : n_sf[i]], noise[i], law[i], q,
-                                  cycle_s, vcu_period, plant_rows[i], ctrl_rows[i])
+                                  cycle_s, periods, plant_rows[i], ctrl_rows[i], energy_x[i])
         status[i, 0] = done
         status[i, 1] = code

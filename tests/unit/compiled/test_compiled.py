@@ -77,9 +77,8 @@ SENSOR_FAULTS = [
     {"t": 0.6, "kind": "speed-stuck", "duration_s": 0.05},
     {"t": 0.9, "kind": "speed-stuck", "duration_s": 0.2},
 ]
-# no Vdc event: the nodes' controllers follow the Vdc INV_Status reports, the compiled laws do not (yet), so
-# such a run takes the nodes (test_a_varying_dc_link_takes_the_nodes)
-PARAMS = [{"t": 0.25, "inertia_kgm2": 0.17}, {"t": 0.5, "rs_ohm": 0.7, "flux_wb": 0.13}]
+# a Vdc event: the controllers' envelope follows the Vdc INV_Status reports (every 10 ms, after the feedback)
+PARAMS = [{"t": 0.25, "inertia_kgm2": 0.17, "vdc_v": 600.0}, {"t": 0.5, "rs_ohm": 0.7, "flux_wb": 0.13}]
 
 
 @pytest.mark.parametrize("controller", CONTROLLERS)
@@ -91,14 +90,6 @@ def test_sensor_faults_and_parameter_events_are_bit_identical(controller, plant,
     assert_identical(compiled, reference)
     # the faults did act: the recorded measurement is held while the sensor is stuck
     assert np.ptp(reference["speed"][600:650]) > 0.0
-
-
-def test_a_varying_dc_link_takes_the_nodes(plant):
-    gains = gain_set("paper")[1]
-    sag = _scenario(params=[{"t": 0.25, "vdc_v": 600.0}])
-    assert simulate_compiled(sag, "pi", gains, plant) is None
-    battery = Scenario.model_validate({**load_scenario("cycle-hwfet").model_dump(), "duration_s": 1.0})
-    assert battery.dc_source == "battery" and simulate_compiled(battery, "pi", gains, plant) is None
 
 
 VEHICLE = [s for s in scenario_names() if s.startswith("vehicle-")]
@@ -119,16 +110,36 @@ def test_vehicle_scenarios_are_bit_identical(controller, plant, quantisers):
 
 @pytest.mark.parametrize("controller", CONTROLLERS)
 def test_cycle_excerpt_is_bit_identical(controller, plant, quantisers):
-    """15 s of HWFET: the VCU driver robot's request with preview, the car, the firmware's torque mode (on the
-    laboratory supply: with the cycle's battery the run takes the nodes, test_a_varying_dc_link_takes_the_nodes)."""
+    """15 s of HWFET on the cycle's battery: the VCU driver robot's request with preview, the car, the
+    firmware's torque mode, the DC link sagging under load and the controllers' envelope following it."""
     base = load_scenario("cycle-hwfet")
-    scenario = Scenario.model_validate({**base.model_dump(), "duration_s": 15.0, "dc_source": "supply"})
+    scenario = Scenario.model_validate({**base.model_dump(), "duration_s": 15.0})
+    assert scenario.dc_source == "battery"
     gains = gain_set("fair")[1]
     compiled = simulate_compiled(scenario, controller, gains, plant)
     assert compiled is not None
     reference = nodes(scenario, controller, gains, plant, quantisers)
     assert_identical(compiled, reference)
     assert reference["vehicle_speed"][-1] > 40.0  # km/h: the robot drove the cycle
+
+
+def test_the_end_of_a_run_holds_the_nodes_energy_ledger(plant):
+    """What a cycle's `energy` object reads: the plant model at the end (state, energy series every 100 ms,
+    the parameters after a Vdc event), the same as the nodes leave it; and the DC link did sag."""
+    from hil.app.energy import cycle_energy
+    from hil.compiled import compiled_run
+
+    base = load_scenario("cycle-hwfet")
+    scenario = Scenario.model_validate({**base.model_dump(), "duration_s": 12.35})  # not a whole 100 ms
+    gains = gain_set("fair")[1]
+    (signals, model), why = compiled_run(scenario, "smc-smdo", gains, plant)
+    assert why is None
+    reference, plant_node, _ = simulate_nodes(scenario, "smc-smdo", gains, plant)
+    ours, theirs = model.energy_series(), plant_node.model.energy_series()
+    assert_identical(ours, theirs)
+    assert np.array_equal(model.plant.x, plant_node.model.plant.x)
+    assert cycle_energy(model, 1.0) == cycle_energy(plant_node.model, 1.0)
+    assert np.ptp(theirs["vdc"][1:]) > 1.0  # V: the battery's terminals moved with the load
 
 
 @pytest.mark.parametrize("load", ["bench", "vehicle"])
