@@ -104,15 +104,16 @@ def law_limits(law: np.ndarray, speed_rpm: float) -> tuple[float, float]:
 
 @njit(cache=True)
 def cached_limits(law: np.ndarray, speed_rpm: float, memo: np.ndarray) -> tuple[float, float]:
-    """:func:`law_limits` remembered per measured speed: a run's nominal machine is fixed and the measured
-    speed takes few values (the DBC's 0.0625 rpm steps), so most cycles find their (lo, hi) here; a pure
-    function's memo gives the same bits. ``memo`` rows: (speed, lo, hi), NaN where empty; direct-mapped by
-    the speed's step count. Zero is not remembered (-0.0 == 0.0 as keys)."""
+    """:func:`law_limits` remembered per measured speed and DC voltage: a run's nominal machine is fixed, the
+    measured speed takes few values (the DBC's 0.0625 rpm steps) and the DC voltage the envelope is at moves
+    only with INV_Status, so most cycles find their (lo, hi) here; a pure function's memo gives the same
+    bits. ``memo`` rows: (speed, Vdc, lo, hi), NaN where empty; direct-mapped by the speed's step count.
+    Zero is not remembered (-0.0 == 0.0 as keys)."""
     row = memo[int(speed_rpm * 16.0) & (memo.shape[0] - 1)]
-    if row[0] == speed_rpm and speed_rpm != 0.0:
-        return row[1], row[2]
+    if row[0] == speed_rpm and row[1] == law[L_VDC] and speed_rpm != 0.0:
+        return row[2], row[3]
     lo, hi = law_limits(law, speed_rpm)
-    row[0], row[1], row[2] = speed_rpm, lo, hi
+    row[0], row[1], row[2], row[3] = speed_rpm, law[L_VDC], lo, hi
     return lo, hi
 
 
@@ -147,14 +148,13 @@ def plant_vdc(drive: np.ndarray, x: np.ndarray) -> float:
 
 
 @njit(cache=True)
-def follow_vdc(law: np.ndarray, vdc: float, memo: np.ndarray) -> None:
+def follow_vdc(law: np.ndarray, vdc: float) -> None:
     """SpeedLoop.on_status (NominalModel.at_vdc): the controller's envelope moves to the measured DC voltage
-    unless that is within the deadband of the one it has; the remembered limits are of the old one."""
+    unless that is within the deadband of the one it has."""
     if law[L_ENV] == 0.0 or abs(vdc - law[L_VDC]) < VDC_DEADBAND_V:
         return
     law[L_VDC] = vdc
     law[L_VENV] = vdc / math.sqrt(3.0) * (1.0 - law[L_MARGIN])
-    memo[:, 0] = np.nan
 
 
 @njit(cache=True)
@@ -176,7 +176,7 @@ def run_lockstep(machine: np.ndarray, drive: np.ndarray, load_rec: np.ndarray, x
     i_ev = 0
     u = np.zeros(NU)
     i_energy = 0
-    memo = np.full((LIMIT_MEMO_LONG if n > LONG_RUN_CYCLES else LIMIT_MEMO_SHORT, 3), np.nan)
+    memo = np.full((LIMIT_MEMO_LONG if n > LONG_RUN_CYCLES else LIMIT_MEMO_SHORT, 4), np.nan)
     for k in range(n):
         if k % periods[P_VCU] == 0:  # VCU_SpeedRequest
             speed_ref_c, ok = quantise(ref[k], q, Q_REQ_SPEED)
@@ -208,7 +208,7 @@ def run_lockstep(machine: np.ndarray, drive: np.ndarray, load_rec: np.ndarray, x
             vdc, ok = quantise(plant_vdc(drive, x), q, Q_ST_VDC)
             if not ok:
                 return k, OUT_OF_RANGE + Q_ST_VDC
-            follow_vdc(law, vdc, memo)
+            follow_vdc(law, vdc)
         while i_ev < n_ev and ev_k[i_ev] == k:  # the plant node's parameter event of cycle k
             parameter_event(machine, drive, ev_v[i_ev])
             i_ev += 1
