@@ -14,7 +14,7 @@ from typing import Any
 
 import can
 
-from hil.canbus.bus import MAX_RX_PER_CYCLE
+from hil.canbus.bus import MAX_RX_PER_CYCLE, RX_BUDGET_CYCLES
 from hil.config import FaultEvent
 from hil.control.base import SpeedController
 from hil.daemon.base import DaemonBase, DaemonSettings
@@ -22,6 +22,7 @@ from hil.daemon.common import PeakHold, Say
 from hil.daemon.lockstep import DONE_ID, HELLO, STEP_ID, handshake_cycle, handshake_frame
 from hil.node.ctrl import CtrlNode
 from hil.realtime.stats import LatencyStats
+from hil.record.spool import RowSpool
 
 
 CTRL_SIGNALS = (
@@ -47,7 +48,7 @@ class CtrlDaemon(DaemonBase):
         super().__init__(settings, say)
         self.s: CtrlSettings = settings
         self.node = CtrlNode(controller, self.codec, fb_timeout_s=settings.fb_timeout_s, cycle_s=settings.cycle_s,
-                             faults=settings.faults)
+                             faults=settings.faults, record_store=RowSpool)  # streamed to disk: flat memory
         self.lateness, self.compute = LatencyStats(), LatencyStats()
         self.timing_peaks = PeakHold(2)  # lateness, compute
         self.t0 = 0.0
@@ -97,14 +98,16 @@ class CtrlDaemon(DaemonBase):
         assert self.bus is not None
         bus, node, cycle = self.bus, self.node, self.s.cycle_s
         end = None if self.s.duration_s is None else self.s.duration_s
-        window_end, handled = 0.0, 0
+        window_end, handled, busy = 0.0, 0, 0.0  # busy: CPU time spent on frames in this cycle
         while end is None or self._now() < end:
             now = self._now()
             if now >= window_end:
-                window_end, handled = now + cycle, 0
-            if handled >= MAX_RX_PER_CYCLE:  # a flood: sleep out the cycle so no lower-priority task (the
-                self.rx_capped += 1  # plant's safety reaction on this CPU) is starved; the rest waits
-                time.sleep(max(0.0, window_end - now))
+                window_end, handled, busy = now + cycle, 0, 0.0
+            if handled >= MAX_RX_PER_CYCLE or busy > RX_BUDGET_CYCLES * cycle:
+                # a flood: sleep out the cycle (at least the rest of the budget's share of one) so no
+                # lower-priority task (the plant's safety reaction on this CPU) is starved; the rest waits
+                self.rx_capped += 1
+                time.sleep(max((1.0 - RX_BUDGET_CYCLES) * cycle, window_end - now))
                 self._tick(self._now())
                 continue
             due = node.next_due()
@@ -112,7 +115,9 @@ class CtrlDaemon(DaemonBase):
             msg = bus.recv(wait)
             if msg is not None:
                 handled += 1
+                c0 = time.thread_time()
                 self._handle(msg)
+                busy += time.thread_time() - c0
             self._tick(self._now())
 
     def _run_lockstep(self) -> None:
@@ -145,7 +150,8 @@ class CtrlDaemon(DaemonBase):
         return {"controller": self.node.loop.controller.name, "loop_lateness_us": self.lateness.to_dict(),
                 "compute_us": self.compute.to_dict(), "rx_capped_cycles": self.rx_capped,
                 "own_id_frames_from_bus": getattr(self.bus, "own_id_foreign", 0),
-                "malformed_frames_from_bus": getattr(self.bus, "malformed", 0), **self.node.stats()}
+                "malformed_frames_from_bus": getattr(self.bus, "malformed", 0),
+                "kernel_dropped_frames": self.kernel_drops, **self.node.stats()}
 
     def summary(self, result: str) -> str:
         n = self.node

@@ -16,7 +16,7 @@ from typing import Any
 
 import can
 
-from hil.canbus.bus import MAX_RX_PER_CYCLE
+from hil.canbus.bus import MAX_RX_PER_CYCLE, RX_BUDGET_CYCLES
 from hil.config import PlantConfig, Scenario
 from hil.daemon.base import DaemonBase, DaemonSettings
 from hil.daemon.common import PeakHold, Say
@@ -24,6 +24,7 @@ from hil.daemon.lockstep import DONE_ID, HELLO, STEP_ID, await_done, handshake_c
 from hil.node.plant import CmdVerdict, PlantNode
 from hil.realtime.clock import DeadlineLoop, MonotonicClock
 from hil.realtime.stats import LatencyStats
+from hil.record.spool import RowSpool
 
 
 PLANT_SIGNALS = (
@@ -59,7 +60,7 @@ class PlantDaemon(DaemonBase):
         self.s: PlantSettings = settings
         self.scenario = scenario
         self.node = PlantNode(cfg, scenario, self.codec, cmd_timeout_s=settings.cmd_timeout_s,
-                              resync_frames=settings.resync_frames)
+                              resync_frames=settings.resync_frames, record_store=RowSpool)  # flat memory
         PlantNode(cfg, scenario, self.codec).advance(0)  # load the numba kernel now (~0.2 s), not in cycle 0
         self.loop: DeadlineLoop | None = None
         self.round_trip, self.round_trip_handled, self.frame_age = LatencyStats(), LatencyStats(), LatencyStats()
@@ -128,12 +129,16 @@ class PlantDaemon(DaemonBase):
             tick = loop.catch_up(loop.wait())
             k = min(tick.k, n - 1)
             node.skip(k_done + 1, k)  # missed slots first, supervised in their own (simulated) time
-            for _ in range(MAX_RX_PER_CYCLE):  # the end of the last cycle; bounded, so a flood can't
-                if (msg := bus.recv(0.0)) is None:  # hold back the tick (and its safe-state check)
+            # the end of the last cycle; bounded in frames and time, so a flood can't hold back the tick (and
+            # its safe-state check)
+            until = time.monotonic() + RX_BUDGET_CYCLES * node.cycle_s
+            for n_rx in range(MAX_RX_PER_CYCLE + 1):
+                if n_rx == MAX_RX_PER_CYCLE or time.monotonic() > until:
+                    self.drain_capped += 1
+                    break
+                if (msg := bus.recv(0.0)) is None:
                     break
                 self._handle(msg, self._now())
-            else:
-                self.drain_capped += 1
             for j in range(k_done + 1, k):
                 self._record(j, self._now())
             node.misses = loop.misses
@@ -187,7 +192,8 @@ class PlantDaemon(DaemonBase):
                 "frame_age_us": self.frame_age.to_dict(), "deadline_misses": loop.misses if loop else 0,
                 "rx_frames": self.rx_frames, "drain_capped_cycles": self.drain_capped,
                 "own_id_frames_from_bus": getattr(self.bus, "own_id_foreign", 0),
-                "malformed_frames_from_bus": getattr(self.bus, "malformed", 0)}
+                "malformed_frames_from_bus": getattr(self.bus, "malformed", 0),
+                "kernel_dropped_frames": self.kernel_drops}
 
     def summary(self, result: str) -> str:
         rt = self.round_trip.to_dict()
