@@ -9,9 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.integration.conftest import wait_for
+import cantools
+
+from tests.integration.conftest import DBC_PATH, wait_for
 
 pytestmark = pytest.mark.bus
+DB = cantools.database.load_file(str(DBC_PATH))
 
 
 def _args(bus: str, tmp: Path, node: str) -> list[str]:
@@ -47,7 +50,11 @@ def test_fuzzed_frames_are_counted_and_ignored_and_both_daemons_finish(daemons, 
     # inverter's safe reaction, not acted on; the loop kept running (every cycle simulated, see above)
     if plant["own_id_frames_from_bus"]:
         assert plant["intrusions"] and "own ID" in plant["intrusions"][0]["text"], plant["events"]
-        assert sum(plant["intrusion_frames"].values()) == plant["own_id_frames_from_bus"]
+        # the own-ID frames, by name; conflicts on received messages while the intruder is known count too
+        # (e.g. a fuzz frame on MCU_CurrentCmd with a matching CRC), under their own message's name
+        own = {m.name for m in DB.messages if set(m.senders) & {"PLANT", "VCU"}}
+        assert sum(n for name, n in plant["intrusion_frames"].items() if name in own) \
+            == plant["own_id_frames_from_bus"], plant["intrusion_frames"]
         assert plant["safe_state_entries_s"], "an intrusion without the safe reaction"
 
 
