@@ -31,6 +31,9 @@ export NUMBA_CPU_NAME=generic
 t0=$(date +%s)
 "$PY" -m compileall -q hil tests >/dev/null || exit 2
 "$PY" -m hil.cli.main sim paper-load-step --controller pi --json >/dev/null || exit 2
+# hil sim runs the compiled path, which inlines the plant kernel; the daemons call it through the Python
+# nodes (hil.plant.system.Plant), a signature of its own: a bus-fault scenario takes that path
+"$PY" -m hil.cli.main sim drill-command-faults --controller pi --json >/dev/null || exit 2
 # shellcheck disable=SC2086
 HIL_TEST_BUS=socketcan:vcan0 "$PY" -m pytest -q -p no:cacheprovider --collect-only $TESTS >/dev/null || exit 2
 echo "vcan-vm: host caches warm ($(( $(date +%s) - t0 )) s)"
