@@ -30,7 +30,7 @@ from hil.canbus.secoc import SecOC  # noqa: E402
 from hil.realtime.stats import LatencyStats  # noqa: E402
 from hil.record.canlog import CanLogWriter  # noqa: E402
 
-FEEDBACK = {"Fb_Speed": 2999.123, "Fb_Iq": 12.34, "Fb_Id": -0.5, "Fb_SlotsSkipped": 0}
+FEEDBACK = {"Fb_Speed": 2999.123, "Fb_Iq": 12.34, "Fb_Id": -0.5, "Fb_Slot": 0}
 COMMAND = {"CurrentCmd_IqRef": 12.3, "CurrentCmd_IdRef": 0.0, "CurrentCmd_Enable": 1, "CurrentCmd_FbEcho": 3}
 STATUS = {"InvSt_Vdc": 750.0, "InvSt_State": 1, "InvSt_Faults": 0, "InvSt_Torque": 10.5}
 

@@ -42,6 +42,10 @@ _RECORD_KEYS = ("speed", "speed_ref", "iq", "id", "iq_ref", "id_ref", "torque", 
                 "vehicle_speed", "grade")  # the order of PLANT_SIGNALS
 
 
+#: bounds of the start-up discard of queued frames: a flood before the start cannot hold the start back
+BACKLOG_DISCARD_S, BACKLOG_DISCARD_FRAMES = 0.5, 100_000
+
+
 @dataclass
 class PlantSettings(DaemonSettings):
     cmd_timeout_s: float = 0.005
@@ -66,6 +70,7 @@ class PlantDaemon(DaemonBase):
         self.round_trip, self.round_trip_handled, self.frame_age = LatencyStats(), LatencyStats(), LatencyStats()
         self.fb_sent_at = [math.nan] * 16
         self.rx_frames = 0
+        self.pre_start_frames = 0  # frames queued before the scenario clock started, discarded (logged)
         self.drain_capped = 0  # cycles whose pre-tick drain stopped at MAX_RX_PER_CYCLE, frames still queued
         self.last = {"late": 0.0, "compute": 0.0, "rt": 0.0, "age": 0.0}
         self.timing_peaks = PeakHold(4)  # lateness, compute, round trip, frame age
@@ -132,9 +137,9 @@ class PlantDaemon(DaemonBase):
             # slept for: go on from the slot the clock is in, counting the ones passed over
             tick = loop.catch_up(loop.wait())
             node.skip(k_done + 1, min(tick.k, n))  # missed slots first, supervised in their own (simulated) time
-            self._drain()
+            self._drain() if k_done >= 0 else self._discard_backlog()
             # a pause since the wake (catch-up, drain, a stall): the frame goes out for the slot the clock is
-            # in now, never a slot late; its Fb_SlotsSkipped says how many it follows on (the scenario itself
+            # in now, never a slot late; its Fb_Slot names the slot (the scenario itself
             # starts with cycle 0, however long the first drain of frames queued before it took)
             k_wake, tick = min(tick.k, n), loop.catch_up(tick) if k_done >= 0 else tick
             k = min(tick.k, n)
@@ -204,6 +209,19 @@ class PlantDaemon(DaemonBase):
         if self.s.started_file is not None:
             self.s.started_file.write_text(f"{time.time():.6f}\n")
 
+    def _discard_backlog(self) -> None:
+        """Frames queued before cycle 0 (the controller's cyclic commands while the real-time set-up, mlockall
+        above all, took its ~0.1 s) answer no feedback of this run: logged and counted, never acted on. Left in the socket, the bounded per-cycle drain would take them for commands, one budget per
+        cycle, and the fresh ones behind them would miss the command timeout: SAFE at t = 5-6 ms."""
+        assert self.bus is not None
+        until = time.monotonic() + BACKLOG_DISCARD_S
+        for _ in range(BACKLOG_DISCARD_FRAMES):
+            if time.monotonic() > until or (msg := self.bus.recv(0.0)) is None:
+                break
+            self.pre_start_frames += 1
+            self.rx_frames += 1
+            self.log_rx(msg)
+
     # ------------------------------------------------------------------------------------------ outputs
     def node_stats(self) -> dict[str, Any]:
         loop = self.loop
@@ -214,7 +232,8 @@ class PlantDaemon(DaemonBase):
                 "round_trip_us": self.round_trip.to_dict(),
                 "round_trip_handled_us": self.round_trip_handled.to_dict(),
                 "frame_age_us": self.frame_age.to_dict(), "deadline_misses": loop.misses if loop else 0,
-                "rx_frames": self.rx_frames, "drain_capped_cycles": self.drain_capped,
+                "rx_frames": self.rx_frames, "pre_start_frames_discarded": self.pre_start_frames,
+                "drain_capped_cycles": self.drain_capped,
                 "own_id_frames_from_bus": getattr(self.bus, "own_id_foreign", 0),
                 "malformed_frames_from_bus": getattr(self.bus, "malformed", 0),
                 "kernel_dropped_frames": self.kernel_drops}

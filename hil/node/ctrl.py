@@ -33,7 +33,7 @@ from hil.control.base import SpeedController
 from hil.node.faults import TxFaults
 from hil.node.intrusion import IntrusionMonitor
 from hil.node.speed_loop import CTRL_RECORD_FIELDS, ControllerState, SpeedLoop
-from hil.node.tx import SLOTS_SKIPPED_MAX, EventList, TxPath, WindowMax
+from hil.node.tx import EventList, TxPath, WindowMax
 
 __all__ = ["CtrlNode", "CycleTracker", "ControllerState", "SpeedLoop", "CTRL_RECORD_FIELDS", "CTRL_MESSAGES"]
 
@@ -46,14 +46,15 @@ _TIME_EPS = 1e-9
 class CycleTracker:
     """Which plant cycle k a feedback frame belongs to, and where the plant's cycle 0 is on this node's clock.
 
-    ``Fb_Counter`` counts frames (+1 per transmitted frame) and ``Fb_SlotsSkipped`` says how many slots the
-    plant passed over since its previous feedback (saturating at 15), so an in-sequence frame belongs to
-    cycle k(previous) + counter step + slots skipped however late it arrives: a pause between the plant's
-    wake and its send no longer moves k. Where that is not enough (15 or more slots skipped, frames lost on
-    the way, a counter out of sequence or standing still), the clock decides: the plant's cycle k goes out
-    at ``origin + k * cycle_s`` or later, never earlier, where ``origin`` is the earliest ``t - k * cycle_s``
-    seen on a frame whose k was certain; k is the largest cycle not after the arrival, and never less than
-    the counter's own step.
+    Each INV_Feedback carries ``Fb_Slot`` = k mod 16 (the slot it belongs to) and ``Fb_Counter`` (+1 per
+    transmitted frame), so k is known up to a multiple of 16 from the frame alone: the smallest k after the
+    previous one (one slot per frame, the counter's step when in sequence) with k = slot (mod 16), exact
+    however late the frame arrives, as long as fewer than 16 slots were skipped. The clock chooses the
+    multiple: the plant's cycle k goes out at ``origin + k * cycle_s`` or later, where ``origin`` is the
+    earliest ``t - k * cycle_s`` seen on a frame whose k was sure; when the arrival puts the frame 16 or more
+    slots past that k, the largest candidate not after the arrival is taken if the frame landed in that
+    candidate's slot or the next one (the plant slept through the skipped slots and sent promptly), otherwise
+    the counter's candidate stands (the frame itself was held back between the plant's wake and its send).
     """
 
     def __init__(self, cycle_s: float, *, use_clock: bool) -> None:
@@ -61,32 +62,41 @@ class CycleTracker:
         self.use_clock = use_clock
         self.k = -1
         self.last_counter: int | None = None
-        self.frozen = False
         self.origin: float | None = None  # node time of the plant's cycle 0 (this node's cycle count)
 
-    def on_feedback(self, counter: int, t: float, *, slots_skipped: int = 0, in_sequence: bool = True) -> int:
+    def on_feedback(self, counter: int, t: float, *, slot: int = 0, in_sequence: bool = True) -> int:
         """Fold in a feedback frame with good CRC and DLC that arrived at ``t``; returns k.
 
-        ``in_sequence`` False (the E2E check found the counter out of sequence): the counter cannot be
-        trusted and the clock alone counts the cycles."""
-        if self.last_counter is None:  # the plant's first frame says how many slots came before it
-            self.k = slots_skipped
-            self._anchor(t)
+        ``in_sequence`` False (the E2E check found the counter out of sequence): the counter's step cannot be
+        trusted, only that the frame is in a later slot."""
+        slot %= COUNTER_MODULO
+        if self.last_counter is None:  # the plant's first frame: the scenario starts at cycle 0
+            self.k = slot
+            sure = True
         else:
             step = (counter - self.last_counter) % COUNTER_MODULO
             if step == 0:  # a repeated counter (stale frame): no cycle passed as far as we can tell
-                self.frozen = True
                 return self.k
-            certain = in_sequence and not self.frozen and step == 1 and slots_skipped < SLOTS_SKIPPED_MAX
-            step = step + slots_skipped if in_sequence and not self.frozen else 1
-            if not certain and self.use_clock and self.origin is not None:
-                step = max(step, int((t - self.origin) / self.cycle_s + _TIME_EPS) - self.k)
-            self.frozen = False
-            self.k += step
-            if certain:
-                self._anchor(t)
+            lo = self.k + (step if in_sequence else 1)
+            k = lo + (slot - lo) % COUNTER_MODULO
+            sure = in_sequence
+            k_clock = self._clock_cycle(t)
+            if k_clock is not None and k_clock >= k + COUNTER_MODULO:
+                late = k + (k_clock - k) // COUNTER_MODULO * COUNTER_MODULO
+                if k_clock - late <= 1 or not in_sequence:
+                    k = late
+                sure = False
+            self.k = k
         self.last_counter = counter
+        if sure:
+            self._anchor(t)
         return self.k
+
+    def _clock_cycle(self, t: float) -> int | None:
+        """The plant's cycle whose slot ``t`` lies in, by this node's clock (None without a clock)."""
+        if not self.use_clock or self.origin is None:
+            return None
+        return int((t - self.origin) / self.cycle_s + _TIME_EPS)
 
     def _anchor(self, t: float) -> None:
         origin = t - self.k * self.cycle_s
@@ -196,7 +206,7 @@ class CtrlNode:
         self.fb_frames += 1
         self.t_last = t
         if decoded.crc_ok and decoded.dlc_ok and decoded.counter is not None:
-            self.cycles.on_feedback(decoded.counter, t, slots_skipped=int(decoded.values.get("Fb_SlotsSkipped", 0)),
+            self.cycles.on_feedback(decoded.counter, t, slot=int(decoded.values.get("Fb_Slot", 0)),
                                     in_sequence=state is not E2EState.WRONG_SEQUENCE)
         if state is not E2EState.OK:
             self.e2e_errors += 1

@@ -33,7 +33,7 @@ from hil.config import PlantConfig, Scenario
 from hil.node.faults import TxFaults
 from hil.node.intrusion import IntrusionMonitor
 from hil.node.plant_model import RECORD_FIELDS, InverterState, PlantModel, SensorFaults
-from hil.node.tx import SLOTS_SKIPPED_MAX, EventList, FrameSchedule, TxPath, WindowMax
+from hil.node.tx import EventList, FrameSchedule, TxPath, WindowMax
 
 __all__ = ["PlantNode", "CmdVerdict", "InverterState", "PlantModel", "RECORD_FIELDS", "SensorFaults",
            "PLANT_MESSAGES", "MAX_COMMAND_AGE_CYCLES"]
@@ -85,7 +85,6 @@ class PlantNode:
         self.misses = 0  # deadline misses (fed by a real-time driver)
         self.k_now = 0  # the cycle of the last tick
         self.fb_counter = 0  # alive counter of the latest INV_Feedback (sent or swallowed)
-        self.slots_skipped = 0  # slots passed over since the latest INV_Feedback (its Fb_SlotsSkipped)
         self.fb_frame: can.Message | None = None  # the latest INV_Feedback frame (None: a fault kept it)
         self.fresh = False  # a valid command answering the latest feedback arrived since the last tick
         self.last_valid_cmd = math.inf
@@ -187,7 +186,7 @@ class PlantNode:
         for name in self.frames.due(k):
             msg, counter = self.tx.frame(name, self._payload(name, k, t), t_sim)
             if name == "INV_Feedback":
-                self.fb_counter, self.fb_frame, self.slots_skipped = counter, msg, 0
+                self.fb_counter, self.fb_frame = counter, msg
             if msg is not None:
                 out.append(msg)
         return out
@@ -213,8 +212,8 @@ class PlantNode:
 
     def skip(self, first: int, stop: int) -> None:
         """Slots ``first..stop-1`` missed (the driver was not running): physics advances, no frames; the
-        alive counters count frames, so they stand still, and the next INV_Feedback says how many slots
-        it follows on (``Fb_SlotsSkipped``), however late it goes out. Time-true: each missed slot
+        alive counters count frames, so they stand still, and the next INV_Feedback names its own slot
+        (``Fb_Slot``, k mod 16), however late it goes out. Time-true: each missed slot
         is supervised at its own node time, so a stall longer than the command timeout enters SAFE at
         timeout + 1 cycle of simulated time instead of simulating the stale command through the stall.
         (A driver calls this before it hands the frames that arrived meanwhile to :meth:`on_frame`.)"""
@@ -228,8 +227,6 @@ class PlantNode:
                 self._enter_safe(j, self.t_sim(j), f"no valid command for {self.cmd_timeout_s * 1e3:g} ms "
                                                    "(the plant was stalled)")
             self.model.advance(j)
-            if "INV_Feedback" in self.frames.due(j):
-                self.slots_skipped += 1
 
     def _supervise(self, k: int, t: float) -> None:
         """Before cycle k: count a stale command; enter the safe state on a command timeout."""
@@ -279,7 +276,7 @@ class PlantNode:
     def _payload(self, name: str, k: int, t: float) -> dict[str, Any]:
         model, p = self.model, self.model.plant
         if name == "INV_Feedback":
-            return {**model.feedback(), "Fb_SlotsSkipped": min(self.slots_skipped, SLOTS_SKIPPED_MAX)}
+            return {**model.feedback(), "Fb_Slot": k % COUNTER_MODULO}  # the slot, mod 16
         if name == "VCU_SpeedRequest":
             return model.speed_request(k)
         if name == "INV_Status":

@@ -19,8 +19,6 @@ from hil.canbus.e2e import COUNTER_MODULO
 from hil.errors import DbcError
 from hil.node.faults import TxFaults, flip_payload_bit
 
-#: INV_Feedback's Fb_SlotsSkipped saturates here (4 bits): "this many or more"
-SLOTS_SKIPPED_MAX = 15
 #: slack on time comparisons of delayed frames (node times are sums of float cycle lengths)
 _TIME_EPS = 1e-9
 

@@ -289,11 +289,6 @@ def test_plant_resumes_when_a_frozen_controller_answers_again(frozen_run):
 
 
 @pytest.mark.timeout(60)
-@pytest.mark.xfail(strict=False, reason=(
-    "known defect, issue 10 item 3 open: intermittent; on a fresh clone at load ~1.5 the frozen-plant run "
-    "recorded k = 2000 for a plant whose last cycle is 1999 (and k = 1 missing), and the frozen-controller run "
-    "has overshot by one cycle when 15 or more slots were skipped: the controller's cycle estimate from "
-    "Fb_SlotsSkipped + the clock is off by one there"))
 @pytest.mark.parametrize("frozen", ["plant", "ctrl"])
 def test_controller_record_stays_on_the_plant_cycle_grid(frozen_run, frozen):
     """The controller's per-feedback record names, as its k, the plant cycle whose feedback it answered,

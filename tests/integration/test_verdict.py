@@ -78,10 +78,6 @@ def test_a_lockstep_run_is_valid_and_equals_its_twin(lockstep_run):
     assert result["metrics"] == result["twin_metrics"]
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "known defect, issue 10 open: on a fresh clone at load ~1.5, 3 of 4 real-time runs entered SAFE at "
-    "t = 0.005-0.006 s with no scenario fault (the first commands miss the plant's 5 ms timeout at start-up, "
-    "since today's cyclic-sender and start-up changes), so the verdict is rightly invalid; not yet found"))
 def test_a_clean_realtime_run_is_valid(new_bus_spec, tmp_path):
     """Real time on a shared VM is not always clean: up to REALTIME_ATTEMPTS runs, one must be valid, and
     each invalid one must say why."""

@@ -162,7 +162,7 @@ def test_frame_shape_and_crc(codec):
 
 def test_counter_increments_and_wraps(codec):
     enc = codec.encoder("INV_Feedback")
-    v = {"Fb_Speed": 0.0, "Fb_Iq": 0.0, "Fb_Id": 0.0, "Fb_SlotsSkipped": 0}
+    v = {"Fb_Speed": 0.0, "Fb_Iq": 0.0, "Fb_Id": 0.0, "Fb_Slot": 0}
     counters = [codec.decode(enc.encode(v)).counter for _ in range(35)]
     assert counters == [k % 16 for k in range(35)]
     assert codec.encoder("INV_Feedback").next_counter == 0  # every encoder has its own counter
@@ -302,12 +302,12 @@ def test_decode_equals_cantools_decode_on_any_payload(codec, db):
 def test_motorola_messages_go_through_cantools(tmp_path):
     """A message the codec does not pack itself (a big-endian signal) is packed and unpacked by cantools."""
     text = DBC_TEXT.replace("SG_ Fb_Id : 46|14@1-", "SG_ Fb_Id : 55|14@0-").replace(
-        "SG_ Fb_SlotsSkipped : 60|4@1+ (1,0) [0|15]", "SG_ Fb_SlotsSkipped : 46|2@1+ (1,0) [0|3]")
+        "SG_ Fb_Slot : 60|4@1+ (1,0) [0|15]", "SG_ Fb_Slot : 46|2@1+ (1,0) [0|3]")
     c = Codec(write_dbc(tmp_path, text))
     db = cantools.database.load_file(str(tmp_path / "x.dbc"), strict=True)
     enc = c.encoder("INV_Feedback")
     assert enc.info.pack is None and enc.info.unpack is None
-    v = {"Fb_Speed": 1234.5, "Fb_Iq": -100.25, "Fb_Id": 3.0, "Fb_SlotsSkipped": 2}
+    v = {"Fb_Speed": 1234.5, "Fb_Iq": -100.25, "Fb_Id": 3.0, "Fb_Slot": 2}
     m = enc.encode(v)
     assert bytes(m.data) == db.encode_message("INV_Feedback", {**v, "Fb_Counter": 0, "Fb_CRC": m.data[0]},
                                               strict=True)
@@ -407,19 +407,19 @@ def test_quantiser_rounds_ties_like_python_round(codec, db):
 
 
 def test_quantiser_rejects_numpy_float32_like_cantools(codec):
-    v = {"Fb_Speed": np.float32(1.0), "Fb_Iq": 0.0, "Fb_Id": 0.0, "Fb_SlotsSkipped": 0}
+    v = {"Fb_Speed": np.float32(1.0), "Fb_Iq": 0.0, "Fb_Id": 0.0, "Fb_Slot": 0}
     with pytest.raises(DbcError, match="needs an int or float"):
         codec.quantiser("INV_Feedback").q(v)
     with pytest.raises(DbcError, match="needs an int or float"):
         codec.encoder("INV_Feedback").encode(v)
-    ok = {"Fb_Speed": np.float64(1.03), "Fb_Iq": 0.0, "Fb_Id": 0.0, "Fb_SlotsSkipped": 0}  # a float subclass: accepted by both
+    ok = {"Fb_Speed": np.float64(1.03), "Fb_Iq": 0.0, "Fb_Id": 0.0, "Fb_Slot": 0}  # a float subclass: accepted by both
     assert codec.quantiser("INV_Feedback").q(ok) == codec.decode(codec.encoder("INV_Feedback").encode(ok)).values
 
 
 # ---------------------------------------------------------------------------------------------- RxTracker
 
 
-FB = {"Fb_Speed": 1000.0, "Fb_Iq": 5.0, "Fb_Id": 0.0, "Fb_SlotsSkipped": 0}
+FB = {"Fb_Speed": 1000.0, "Fb_Iq": 5.0, "Fb_Id": 0.0, "Fb_Slot": 0}
 REQ = {"SpeedReq_Speed": 1500.0, "SpeedReq_Enable": 1}
 
 

@@ -57,7 +57,7 @@ def test_profiles(fd_codec):
 
 def test_fd_frames_carry_counter_and_crc_and_decode(fd_codec):
     enc, tracker = fd_codec.encoder("INV_Feedback"), RxTracker(fd_codec, ["INV_Feedback"])
-    values = {"Fb_Speed": 2999.9375, "Fb_Iq": -12.35, "Fb_Id": 0.5, "Fb_SlotsSkipped": 3}
+    values = {"Fb_Speed": 2999.9375, "Fb_Iq": -12.35, "Fb_Id": 0.5, "Fb_Slot": 3}
     for k in range(20):
         m = enc.encode(values)
         assert m.is_fd and m.bitrate_switch and not m.is_extended_id and m.dlc == len(m.data) == 8

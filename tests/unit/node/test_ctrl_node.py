@@ -37,9 +37,12 @@ class FakePlant:
     def __init__(self, codec: Codec) -> None:
         self.fb = codec.encoder("INV_Feedback")
         self.req = codec.encoder("VCU_SpeedRequest")
+        self.slot = 0
 
-    def feedback(self, speed: float = 900.0, skipped: int = 0, **kw):
-        return self.fb.encode({"Fb_Speed": speed, "Fb_Iq": 3.0, "Fb_Id": 0.0, "Fb_SlotsSkipped": skipped}, **kw)
+    def feedback(self, speed: float = 900.0, slot: int | None = None, **kw):
+        """The next INV_Feedback; its Fb_Slot counts on by one per frame (a plant that skips no slot)."""
+        slot, self.slot = (self.slot if slot is None else slot), (self.slot if slot is None else slot) + 1
+        return self.fb.encode({"Fb_Speed": speed, "Fb_Iq": 3.0, "Fb_Id": 0.0, "Fb_Slot": slot % 16}, **kw)
 
     def request(self, rpm: float = 1000.0):
         return self.req.encode({"SpeedReq_Speed": rpm, "SpeedReq_Enable": 1})

@@ -115,7 +115,7 @@ def test_a_spoofed_speed_request_puts_the_controller_in_fault():
             if k >= 100:
                 c = (decode(msg)["SpeedReq_Counter"] + 1) % COUNTER_MODULO
                 node.on_frame(rogue.encode({"SpeedReq_Speed": 500.0, "SpeedReq_Enable": 1}, counter=c), t + 1e-4)
-        node.on_frame(fb.encode({"Fb_Speed": 1900.0, "Fb_Iq": 3.0, "Fb_Id": 0.0, "Fb_SlotsSkipped": 0}), t + 2e-4)
+        node.on_frame(fb.encode({"Fb_Speed": 1900.0, "Fb_Iq": 3.0, "Fb_Id": 0.0, "Fb_Slot": k % 16}), t + 2e-4)
         node.tick(t + 3e-4)
     st = node.stats()
     assert st["intrusions"] and 0.100 <= st["intrusions"][0]["t"] <= 0.100 + 3 * 0.010  # 3 request periods

@@ -92,7 +92,7 @@ def test_the_controller_never_takes_a_keyless_speed_request_or_its_own_id_from_a
             node.on_frame(request, t)
             if rogue:
                 node.on_frame(rogue_request(request), t + 1e-4)
-        out = node.on_frame(fb.encode({"Fb_Speed": 1900.0, "Fb_Iq": 3.0, "Fb_Id": 0.0, "Fb_SlotsSkipped": 0}), t + 2e-4)
+        out = node.on_frame(fb.encode({"Fb_Speed": 1900.0, "Fb_Iq": 3.0, "Fb_Id": 0.0, "Fb_Slot": k % 16}), t + 2e-4)
         assert [m.arbitration_id for m in out] == [ID["MCU_CurrentCmd"]]  # every feedback answered
         if rogue:
             node.on_frame(command(rogue_cmd, 0, -40.0), t + 3e-4)
