@@ -21,7 +21,7 @@ from hil.config import PlantConfig, Scenario
 from hil.daemon.base import DaemonBase, DaemonSettings
 from hil.daemon.common import PeakHold, Say
 from hil.daemon.lockstep import DONE_ID, HELLO, STEP_ID, await_done, handshake_cycle, handshake_frame
-from hil.node.plant import CmdVerdict, PlantNode
+from hil.node.plant import RECORD_FIELDS, CmdVerdict, PlantNode
 from hil.realtime.clock import DeadlineLoop, MonotonicClock
 from hil.realtime.stats import LatencyStats
 from hil.record.spool import RowSpool
@@ -40,6 +40,9 @@ PLANT_SIGNALS = (
 )
 _RECORD_KEYS = ("speed", "speed_ref", "iq", "id", "iq_ref", "id_ref", "torque", "load_torque", "d_true",
                 "vehicle_speed", "grade")  # the order of PLANT_SIGNALS
+#: where _RECORD_KEYS sit in a row of the model's record (RECORD_FIELDS order: "t" first)
+_ROW = slice(RECORD_FIELDS.index(_RECORD_KEYS[0]), RECORD_FIELDS.index(_RECORD_KEYS[-1]) + 1)
+assert RECORD_FIELDS[_ROW] == _RECORD_KEYS
 
 
 #: bounds of the start-up discard of queued frames: a flood before the start cannot hold the start back
@@ -100,17 +103,19 @@ class PlantDaemon(DaemonBase):
             self.round_trip_handled.add((handled - sent) * 1e6)
 
     def _cycle(self, k: int, t: float) -> None:
-        """Tick the node for cycle k, send its frames, advance the physics, record."""
+        """Tick the node for cycle k (its frames carry the sensors at t_k), advance the physics, record, then
+        send the frames: the cycle's last act, so that a controller that does not preempt the plant on a
+        shared CPU answers as soon as the plant blocks, not after the plant's own work."""
         node = self.node
         frames = node.tick(k, t)
+        node.advance(k)
+        self._record(k, t)
         self.send_frames(frames)
         fb = node.fb_frame
         self.fb_sent_at[node.fb_counter] = fb.timestamp if fb is not None and fb.timestamp else math.nan
         if self.s.lockstep:
             assert self.bus is not None
             self.bus.send(handshake_frame(STEP_ID, k))
-        node.advance(k)
-        self._record(k, t)
         self.forward_events(node)
 
     def _records(self, first: int, stop: int) -> None:
@@ -120,11 +125,18 @@ class PlantDaemon(DaemonBase):
     def _record(self, k: int, t: float) -> None:
         if self.rec is None:
             return
-        node, r = self.node, self.node.model.record
+        node, model = self.node, self.node.model
         misses = float(self.loop.misses if self.loop else 0)
-        m = self.timing_peaks.update((self.last["late"], self.last["compute"], self.last["rt"], self.last["age"]))
-        self.rec.log(r["t"][k], (*(r[key][k] for key in _RECORD_KEYS), node.model.plant.vdc_v, float(node.state),
-                                 *m, misses, float(node.e2e_state(t)), float(node.cmd_e2e_errors)))
+        last = self.last
+        m = self.timing_peaks.update((last["late"], last["compute"], last["rt"], last["age"]))
+        if k == model.k - 1:  # the cycle just advanced: its row as the model built it
+            row = model.last_row
+            t_k, values = row[0], row[_ROW]
+        else:  # a skipped slot's row, advanced earlier: read back from the record
+            r = model.record
+            t_k, values = r["t"][k], tuple(r[key][k] for key in _RECORD_KEYS)
+        self.rec.log(t_k, (*values, model.plant.vdc_v, float(node.state),
+                           *m, misses, float(node.e2e_state(t)), float(node.cmd_e2e_errors)))
 
     # ------------------------------------------------------------------------------------------ loops
     def _run_realtime(self) -> None:

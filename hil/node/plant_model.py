@@ -64,6 +64,7 @@ class PlantModel:
         self.record = self._spool.record if self._spool is not None else {
             name: self._rows[:, i] for i, name in enumerate(RECORD_FIELDS)}
         self.k = 0
+        self.last_row: tuple[float, ...] = ()  # the row of cycle k - 1, in the order of RECORD_FIELDS
         # the energy ledger's start (hil.analysis.energy) and its series: the kernel's integrals every
         # ENERGY_EVERY cycles and at the end
         self.x0 = self.plant.x.copy()
@@ -144,6 +145,7 @@ class PlantModel:
             self._rows[k] = row
         else:
             self._spool.put(k, row)
+        self.last_row = row  # row k as recorded (a driver logs it without reading the record back)
         self.k = k + 1
         if self.k % ENERGY_EVERY == 0 or self.k == self.n_cycles:
             self._sample_energy()
