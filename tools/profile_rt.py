@@ -101,11 +101,13 @@ class Probe:
         self.active = False
         self.cpu: dict[str, list[int]] = {}
         self.wall: dict[str, list[int]] = {}
+        self.cycle_by_phase: dict[int, list[int]] = {}
         self._undo: list[Callable[[], None]] = []
 
     def wrap(self, owner: Any, name: str, label: str) -> None:
         orig = owner.__dict__[name]
         cpu, wall = self.cpu.setdefault(label, []), self.wall.setdefault(label, [])
+        by_phase = self.cycle_by_phase if name == "_cycle" else None  # _cycle(self, k, t): CPU by k mod 10
         probe, tt, pc = self, time.thread_time_ns, time.perf_counter_ns
 
         def timed(*args: Any, **kwargs: Any) -> Any:
@@ -117,6 +119,8 @@ class Probe:
             finally:
                 cpu.append(tt() - c0)
                 wall.append(pc() - w0)
+                if by_phase is not None:
+                    by_phase.setdefault(args[1] % 10, []).append(cpu[-1])
 
         timed.__wrapped__ = orig  # type: ignore[attr-defined]
         setattr(owner, name, timed)
@@ -190,6 +194,10 @@ def report_sections(probe: Probe, cycles: int, wrap_ns: float) -> list[str]:
         wall = probe.wall[label]
         lines.append(f"| {label} | {len(cpu) / cycles:.2f} | {sum(cpu) / cycles / 1e3:.1f} | "
                      f"{_pct(cpu, 50):.1f}/{_pct(cpu, 99):.1f} | {_pct(wall, 50):.1f}/{_pct(wall, 99):.1f} |")
+    if probe.cycle_by_phase:
+        lines += ["", "| cycle k mod 10 | cycles | cycle CPU µs p50/p99 |", "|---|---|---|"]
+        for phase, vals in sorted(probe.cycle_by_phase.items()):
+            lines.append(f"| {phase} | {len(vals)} | {_pct(vals, 50):.1f}/{_pct(vals, 99):.1f} |")
     return lines
 
 
