@@ -141,13 +141,14 @@ class Encoder:
         return self.info.name
 
     def encode(self, values: Mapping[str, Any], timestamp: float = 0.0, *, counter: int | None = None,
-               corrupt_crc: bool = False) -> can.Message:
+               corrupt_crc: bool = False, clamp: bool = False) -> can.Message:
         """Encode ``values`` (every payload signal, physical units) into a frame (CAN FD if the DBC says so).
 
         Counter and CRC are filled here and need not be in ``values`` (if present they are overwritten).
         ``counter`` forces the alive counter of this one frame (fault injection: repeat, skip) without
         changing ``next_counter``; otherwise the frame gets ``next_counter``, which then advances mod 16.
-        ``corrupt_crc`` inverts the CRC byte. Raises DbcError for missing/unknown signals, non-numbers and
+        ``corrupt_crc`` inverts the CRC byte. ``clamp``: encode :meth:`Codec.clamp`'s copy of ``values``
+        (saturated into the DBC's ranges) without building it. Raises DbcError for missing/unknown signals, non-numbers and
         out-of-range values: the same rules as cantools' ``strict=True``, checked by
         :meth:`MessageInfo.raws` (tested equal to cantools), then packed from the DBC's layout by
         :meth:`MessageInfo.pack` (bytes tested equal to cantools' strict encode; cantools itself packs what
@@ -162,12 +163,12 @@ class Encoder:
         else:
             raise DbcError(f"{self.info.name}: forced counter must be 0..15, got {counter!r}")
         info = self.info
-        raws = info.raws(values)  # the checks of cantools' strict encode
+        raws = info.raws(values, clamp)  # the checks of cantools' strict encode
         cnt = self._cnt
         if info.pack is not None:
             buf = info.pack(raws, c if cnt is not None else 0)
         else:
-            buf = self._cantools_encode(values, c)
+            buf = self._cantools_encode(info.clamped(values) if clamp else values, c)
         if cnt is not None:
             k, auth = self._k, buf[:self._auth]
             crc = crc8(auth[1:] if k == 0 else auth[:k] + auth[k + 1:], self._seed)
@@ -399,16 +400,7 @@ class Codec:
         For producers whose quantities may exceed a frame's range (timing, counts, estimates). NaN and
         unknown keys pass through unchanged (encode then rejects them).
         """
-        out = dict(values)
-        for name, lo, hi in self._info(msg_name).bounds:
-            v = out.get(name)
-            if v is None or type(v) is str:
-                continue
-            if v < lo:
-                out[name] = lo
-            elif v > hi:
-                out[name] = hi
-        return out
+        return self._info(msg_name).clamped(values)
 
 
 class RxTracker:

@@ -132,7 +132,8 @@ class MessageInfo:
         #: (name, minimum, maximum) of every payload signal, for Codec.clamp (no bound: +-inf, never hit)
         self.bounds = tuple((x.name, -math.inf if x.minimum is None else x.minimum,
                              math.inf if x.maximum is None else x.maximum) for x in self.sigs)
-        self._raw_plan = tuple((x.name, x.kind, x.scale, x.offset, x.lo, x.hi, x) for x in self.sigs)
+        self._raw_plan = tuple((x.name, x.kind, x.scale, x.offset, x.lo, x.hi, x, bmin, bmax)
+                               for x, (_n, bmin, bmax) in zip(self.sigs, self.bounds))
         self._n = len(self.sigs)
         packable = (not msg.is_multiplexed() and all(
             sig.byte_order == "little_endian" and not sig.conversion.is_float for sig in msg.signals))
@@ -144,17 +145,37 @@ class MessageInfo:
                                    (1 << (x.mask.bit_length() - 1)) if x.signed else 0, x.conv)
                                   for x in self.sigs)
 
-    def raws(self, values: Mapping[str, Any]) -> list[int]:
+    def clamped(self, values: Mapping[str, Any]) -> dict[str, Any]:
+        """Copy of ``values`` with every numeric payload signal saturated into its DBC [min, max] (NaN, strings
+        and unknown keys pass through unchanged: encode then rejects what it must)."""
+        out = dict(values)
+        for name, lo, hi in self.bounds:
+            v = out.get(name)
+            if v is None or type(v) is str:
+                continue
+            if v < lo:
+                out[name] = lo
+            elif v > hi:
+                out[name] = hi
+        return out
+
+    def raws(self, values: Mapping[str, Any], clamp: bool = False) -> list[int]:
         """The raw value of every payload signal (DBC order) as cantools' strict encode computes it; raises
-        DbcError naming the problem where strict encode would raise. Counter/CRC keys are allowed (ignored)."""
+        DbcError naming the problem where strict encode would raise. Counter/CRC keys are allowed (ignored).
+        ``clamp``: of ``clamped(values)``, without building the copy."""
         out: list[int] = []
         append = out.append
         try:
-            for name, kind, scale, offset, lo, hi, s in self._raw_plan:
+            for name, kind, scale, offset, lo, hi, s, bmin, bmax in self._raw_plan:
                 v = values[name]
                 if not isinstance(v, _NUMBER):  # cantools encodes only int/float (and choice names)
                     if kind != GENERIC or not isinstance(v, str):
                         raise TypeError
+                elif clamp:
+                    if v < bmin:
+                        v = bmin
+                    elif v > bmax:
+                        v = bmax
                 if kind == LINEAR:
                     if not lo <= v <= hi:
                         raise ValueError
@@ -171,7 +192,7 @@ class MessageInfo:
                         raise ValueError
                     append(raw)
         except NUM_ERRORS:
-            self.check_values(values)
+            self.check_values(self.clamped(values) if clamp else values)
             raise DbcError(f"{self.name}: cannot encode {dict(values)!r}") from None
         if len(values) != self._n:
             self.check_values(values)  # raises for unknown keys; counter/CRC keys are allowed

@@ -8,6 +8,7 @@ due in a cycle: each message's period is its DBC ``GenMsgCycleTime`` in cycles, 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -19,6 +20,8 @@ from hil.canbus.e2e import COUNTER_MODULO
 from hil.errors import DbcError
 from hil.node.faults import TxFaults, flip_payload_bit
 
+#: the longest schedule (cycles, the lcm of the periods) that FrameSchedule.due looks up in a table
+_TABLE_MAX = 10_000
 #: slack on time comparisons of delayed frames (node times are sums of float cycle lengths)
 _TIME_EPS = 1e-9
 
@@ -41,9 +44,8 @@ class TxPath:
         enc = self.enc[name]
         counter = enc.next_counter
         act = self.faults.action(name, t, counter) if self.faults else None
-        clamped = self.codec.clamp(name, values)
-        if act is None:
-            return enc.encode(clamped), counter
+        if act is None:  # values saturated into the DBC's ranges (Codec.clamp) as they are encoded
+            return enc.encode(values, clamp=True), counter
         if not act.send:
             self.swallowed += 1
             if act.advance_counter:
@@ -54,7 +56,7 @@ class TxPath:
             counter = enc.next_counter
         if act.counter is not None:
             counter = act.counter
-        msg = enc.encode(clamped, counter=act.counter, corrupt_crc=act.corrupt_crc)
+        msg = enc.encode(values, counter=act.counter, corrupt_crc=act.corrupt_crc, clamp=True)
         if act.corrupt_payload:
             flip_payload_bit(msg.data)
         if act.delay_s > 0:
@@ -98,13 +100,18 @@ class FrameSchedule:
                 raise DbcError(f"{name}: phase {phase} outside its period of {period} cycles")
             slots.append(Slot(name, period, phase))
         self.slots = tuple(slots)
+        lcm = math.lcm(*(s.period for s in slots)) if slots else 0
+        self._table = tuple(tuple(s.name for s in slots if k % s.period == s.phase)
+                            for k in range(lcm if lcm <= _TABLE_MAX else 0))
 
     def period(self, name: str) -> int:
         return next(s.period for s in self.slots if s.name == name)
 
-    def due(self, k: int) -> list[str]:
-        """The messages due in cycle ``k``."""
-        return [s.name for s in self.slots if k % s.period == s.phase]
+    def due(self, k: int) -> tuple[str, ...]:
+        """The messages due in cycle ``k`` (looked up: the schedule repeats every ``lcm`` of the periods)."""
+        if self._table:
+            return self._table[k % len(self._table)]
+        return tuple(s.name for s in self.slots if k % s.period == s.phase)
 
 
 class WindowMax:

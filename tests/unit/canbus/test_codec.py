@@ -142,6 +142,27 @@ def test_clamp(codec):
     codec.encoder("INV_Timing").encode(v)
 
 
+def test_encode_with_clamp_is_the_encode_of_the_clamped_copy(codec, db):
+    """encode(values, clamp=True) (the transmit path's one pass) gives the bytes of encode(codec.clamp(values)):
+    values far outside each signal's range, inside it and at its edges; NaN is still refused by both."""
+    rng = np.random.default_rng(77)
+    for name in codec.message_names:
+        sigs = payload_signals(db, name)
+        a, b = codec.encoder(name), codec.encoder(name)
+        for _ in range(300):
+            v = random_values(rng, sigs, edges=True)
+            for s in sigs:
+                if rng.random() < 0.3:  # well outside [min, max], either side
+                    span = (s.maximum - s.minimum) or 1.0
+                    v[s.name] = (s.maximum + span * rng.random() * 3) if rng.random() < 0.5 \
+                        else (s.minimum - span * rng.random() * 3)
+            assert a.encode(v, clamp=True).data == b.encode(codec.clamp(name, v)).data, (name, v)
+        bad = {**random_values(rng, sigs), sigs[0].name: math.nan}
+        for enc, values in ((a, bad), (b, codec.clamp(name, bad))):
+            with pytest.raises(DbcError):
+                enc.encode(values, clamp=enc is a)
+
+
 # ---------------------------------------------------------------------------------------------- encode
 
 
