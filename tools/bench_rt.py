@@ -14,7 +14,11 @@ Usage::
 - ``rt``: the full RT set-up as ``hil run`` applies it (SCHED_FIFO 50, both on the highest CPU, mlockall,
   gc frozen, timer slack 1 ns, SCHED_IDLE spinner);
 - ``rt-dma``: ``rt`` plus ``--dma-latency``;
-- ``rt-split``: ``rt`` with hil-ctrl on cpu0 instead (each daemon with its own spinner; diagnostic only).
+- ``rt-split``: ``rt`` with hil-ctrl on cpu0 instead (each daemon with its own spinner; diagnostic only);
+- ``rt-ctrl-below``: ``rt`` with hil-ctrl at SCHED_FIFO 49, below the plant (diagnostic: the controller then
+  never runs inside the plant's cycle, which sends its frames last);
+- ``rt-cpu0``, ``rt-cpu0-ctrl-below``: ``rt`` / ``rt-ctrl-below`` with both daemons on cpu0 (diagnostic: away
+  from other runs' real-time daemons, which default to the highest CPU too).
 
 Every run goes through :func:`hil.app.runner.run` with ``bus="auto"`` (a private network namespace with
 udp_multicast on this kernel, vcan0 where it exists), exactly as ``hil run`` does, recording to Rerun unless
@@ -124,6 +128,9 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "rt": {},
     "rt-dma": {"extra": ("--dma-latency",)},
     "rt-split": {"ctrl_extra": ("--cpu", "0")},
+    "rt-ctrl-below": {"ctrl_extra": ("--fifo-priority", "49")},
+    "rt-cpu0": {"extra": ("--cpu", "0")},
+    "rt-cpu0-ctrl-below": {"extra": ("--cpu", "0"), "ctrl_extra": ("--fifo-priority", "49")},
 }
 DEFAULT_VARIANTS = "no-rt,rt-no-keep-awake,rt"
 TARGET_VARIANT = "rt"
