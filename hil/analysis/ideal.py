@@ -22,6 +22,19 @@ RAD_S_PER_RPM = math.pi / 30.0
 
 
 @njit(cache=True)
+def _torque_to_follow(lp, w, accel, ft, j, b):  # noqa: ANN001, ANN201
+    """The motor torque that gives the shaft ``accel`` at speed ``w``, through the gear's branch that torque
+    selects (the branch at zero torque is the braking one whenever friction outweighs the road force's
+    share, as at 100 km/h, and gave a motoring torque short by the gear efficiency squared)."""
+    tl, j_eq, _ = gear_torque(lp, w, math.inf, ft, j, b)  # the motor drives the wheels
+    need = j_eq * accel + tl + b * w
+    tl, j_eq, driving = gear_torque(lp, w, need, ft, j, b)
+    if driving:
+        return need
+    return j_eq * accel + tl + b * w
+
+
+@njit(cache=True)
 def _drive(lp, ref_w, grade, dt, j, b, grid_w, t_lo, t_hi):  # noqa: ANN001, ANN201
     n = len(ref_w)
     w = ref_w[0]
@@ -33,8 +46,7 @@ def _drive(lp, ref_w, grade, dt, j, b, grid_w, t_lo, t_hi):  # noqa: ANN001, ANN
         lo = np.interp(abs(w), grid_w, t_lo)
         hi = np.interp(abs(w), grid_w, t_hi)
         ft = road_force(w * lp.rw / lp.gear, grade[k], lp.mass, lp.cr, lp.cd, lp.area, lp.rho, lp.g)
-        tl, j_eq, _ = gear_torque(lp, w, 0.0, ft, j, b)
-        need = j_eq * (target - w) / dt + tl + b * w
+        need = _torque_to_follow(lp, w, (target - w) / dt, ft, j, b)
         if lo <= need <= hi:
             w = target
             continue

@@ -1,6 +1,7 @@
 """Drive cycles with every controller: `time_outside_tolerance_s` is zero wherever the drive's envelope can meet
 the cycle's demand, and elsewhere within 1 s of an envelope-limited ideal driver (tests/ideal_driver.py: the
-vehicle's longitudinal dynamics and a brute-force envelope, no hil simulation code).
+vehicle's longitudinal dynamics and a brute-force envelope inside the inverter's voltage circle at the pack's
+sagging voltage, no hil simulation code).
 
 Cost: the whole cycles (5113 s x 4 controllers) take ~3-4 min of CPU even on the compiled path (`hil sim`'s
 default; the ideal driver and the band over 1 ms samples are a good part of it), ~20 min on the node path. The
@@ -67,13 +68,7 @@ def ideal(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
 @pytest.mark.slow
 @pytest.mark.timeout(600)  # a whole WLTC under a loaded machine's share of CPU (HIL_FULL_CYCLES=1)
 @pytest.mark.parametrize("controller", CONTROLLERS)
-@pytest.mark.parametrize("name", [
-    pytest.param(n, marks=pytest.mark.xfail(strict=True, reason=(
-        "known defect, issue 9 open: on the battery (landed 19:35 today) every controller spends 12.49-12.50 s "
-        "outside the band on this NEDC excerpt against the ideal driver's 11.01 s; the same 1.49 s for all "
-        "four controllers, so the drive's pack/BMS limits and the ideal driver's model of them differ, "
-        "not the speed loops"))) if n == "nedc" else n
-    for n in EXCERPTS])
+@pytest.mark.parametrize("name", list(EXCERPTS))
 def test_time_outside_the_band_is_the_envelope_limited_ideal_drivers(name: str, controller: str) -> None:
     sc = excerpt(name)
     cycle = scenario_cycle(sc, CFG)

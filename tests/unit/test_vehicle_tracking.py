@@ -12,7 +12,7 @@ import pytest
 from hil.app.sim import simulate
 from hil.config import gain_set, load_plant_config, load_scenario
 from hil.control import CONTROLLERS
-from tests.ideal_driver import road_torque_and_inertia
+from tests.ideal_driver import road_torque_and_inertia, torque_to_follow
 from tests.unit.test_envelope import brute_force_envelope
 
 CFG = load_plant_config()
@@ -33,8 +33,7 @@ def ideal_drive(ref_rpm: np.ndarray, grade: np.ndarray, dt: float) -> tuple[np.n
         target = ref_rpm[min(k + 1, len(ref_rpm) - 1)] / RPM
         t_mot = float(np.interp(abs(w) * RPM, RPM_TABLE, ENVELOPE[:, 0]))
         t_brk = float(np.interp(abs(w) * RPM, RPM_TABLE, ENVELOPE[:, 1]))
-        tl, j = road_torque_and_inertia(CFG, w, grade[k], 0.0)
-        need = j * (target - w) / dt + tl + b * w
+        need = torque_to_follow(CFG, w, grade[k], (target - w) / dt)
         te = min(max(need, -t_brk), t_mot)
         tl, j = road_torque_and_inertia(CFG, w, grade[k], te)
         limited[k] = te != need
