@@ -43,14 +43,15 @@ def driver_robot(scenario: Scenario, t: np.ndarray, plant: PlantConfig | None) -
 
 @dataclass
 class Schedule:
-    """Per-cycle inputs of a scenario at the cycle times t_k = k * cycle_s."""
+    """Per-cycle inputs of a scenario at the cycle times t_k = k * cycle_s (float64 arrays: 8 B a value, where
+    Python float lists took 32 B; an 1800 s WLTC's three inputs are 43 MB instead of 173 MB)."""
 
     scenario: Scenario
     cycle_s: float
     t: np.ndarray
-    speed_ref_rpm: list[float]
-    load_torque_nm: list[float]
-    grade_pct: list[float]
+    speed_ref_rpm: np.ndarray
+    load_torque_nm: np.ndarray
+    grade_pct: np.ndarray
     param_events: dict[int, ParamEvent]
 
     @classmethod
@@ -67,7 +68,8 @@ class Schedule:
         load = piecewise([(snap(p.t), p.nm, p.ramp_s) for p in scenario.load_torque], t)
         grade = piecewise([(snap(p.t), p.pct, p.ramp_s) for p in scenario.grade], t)
         events = {int(np.floor(e.t / cycle_s + 0.5 + 1e-9)): e for e in scenario.params}
-        return cls(scenario, cycle_s, t, ref.tolist(), load.tolist(), grade.tolist(), events)
+        as_f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
+        return cls(scenario, cycle_s, t, as_f64(ref), as_f64(load), as_f64(grade), events)
 
     @property
     def n_cycles(self) -> int:

@@ -28,7 +28,7 @@ from hil.node.ctrl import CTRL_RECORD_FIELDS
 from hil.node.plant import RECORD_FIELDS
 from hil.node.plant_model import PlantModel
 from hil.plant.system import NX
-from hil.record.signals import merge
+from hil.record.signals import HELD_CTRL_SIGNALS, SIGNAL_KEYS, merge
 
 __all__ = ["BatchMember", "build_inputs", "has_bus_faults", "run_checked", "simulate_batch",
            "simulate_compiled", "simulate_or_reason", "compiled_run", "run_model"]
@@ -38,10 +38,17 @@ if len(RECORD_FIELDS) != N_PLANT_FIELDS or len(CTRL_RECORD_FIELDS) != N_CTRL_FIE
 
 
 def _signals(plant_rows: np.ndarray, ctrl_rows: np.ndarray, inp: LockstepInputs) -> dict[str, np.ndarray]:
-    plant = {name: plant_rows[:, i].copy() for i, name in enumerate(RECORD_FIELDS)}
-    plant["vehicle_speed"] = inp.vehicle_speed(plant["vehicle_speed"])  # the column holds the shaft speed
-    ctrl = {name: ctrl_rows[:, i].copy() for i, name in enumerate(CTRL_RECORD_FIELDS)}
-    return merge(plant, ctrl)
+    """The merged signals of the records (field, cycle): each signal a view of its row. The loop's controller
+    answers every cycle, so :func:`~hil.record.signals.merge`'s hold of the last answer has nothing to hold
+    unless a value is NaN; then it runs."""
+    plant = {name: plant_rows[i] for i, name in enumerate(RECORD_FIELDS)}
+    plant["vehicle_speed"] = inp.vehicle_speed(plant["vehicle_speed"])  # the row holds the shaft speed
+    ctrl = {name: ctrl_rows[i] for i, name in enumerate(CTRL_RECORD_FIELDS)}
+    held = {name: ctrl[name] for name in HELD_CTRL_SIGNALS}
+    if any(np.isnan(col).any() for col in held.values()):
+        return merge(plant, ctrl)
+    out = {**plant, **held}
+    return {key: out[key] for key in SIGNAL_KEYS if key in out}
 
 
 def run_checked(inp: LockstepInputs) -> dict[str, np.ndarray]:
@@ -54,8 +61,8 @@ def run_model(inp: LockstepInputs) -> tuple[dict[str, np.ndarray], PlantModel]:
     """:func:`run_checked`, and the inputs' plant model at the end of the run, as the nodes leave theirs
     (state, parameters after the scenario's events, energy series): what the energy ledger reads."""
     n = len(inp.t)
-    plant_rows = np.zeros((n, N_PLANT_FIELDS))
-    ctrl_rows = np.zeros((n, N_CTRL_FIELDS))
+    plant_rows = np.zeros((N_PLANT_FIELDS, n))
+    ctrl_rows = np.zeros((N_CTRL_FIELDS, n))
     every = int(inp.periods[P_ENERGY])
     energy_x = np.zeros((n // every + (1 if n % every else 0), NX))
     machine, drive, x = inp.machine.copy(), inp.drive.copy(), np.zeros(NX)
@@ -169,8 +176,8 @@ def simulate_batch(members: Sequence[BatchMember]) -> list[dict[str, np.ndarray]
     ev_v, _ = _stack([b.ev_v for b in inp], width=4)
     sf, n_sf = _stack([b.sf for b in inp], width=4)
     noise, _ = _stack([b.noise for b in inp])
-    plant_rows = np.zeros((m, n, N_PLANT_FIELDS))
-    ctrl_rows = np.zeros((m, n, N_CTRL_FIELDS))
+    plant_rows = np.zeros((m, N_PLANT_FIELDS, n))
+    ctrl_rows = np.zeros((m, N_CTRL_FIELDS, n))
     status = np.zeros((m, 2), dtype=np.int64)
     if len({b.load_rec.dtype for b in inp}) != 1:
         raise ValueError("simulate_batch: members must share the load model")

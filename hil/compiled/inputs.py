@@ -176,8 +176,8 @@ def plant_inputs(scenario: Scenario, plant_cfg: PlantConfig, nominal_cfg: PlantC
     noise = node.sensor.rng.standard_normal(draws) if draws else np.zeros(0)
     to_kmh = plant.load_model.speed_kmh
     return LockstepInputs(machine=plant.machine.copy(), drive=drive, load_rec=plant.load_params.copy(),
-                          t=np.asarray(sched.t, dtype=float), ref=np.array(sched.speed_ref_rpm),
-                          load=np.array(sched.load_torque_nm), grade=np.array(sched.grade_pct), ev_k=ev_k,
+                          t=np.asarray(sched.t, dtype=float), ref=sched.speed_ref_rpm,
+                          load=sched.load_torque_nm, grade=sched.grade_pct, ev_k=ev_k,
                           ev_v=ev_v, sf=sf, noise=noise, law=np.zeros(0), q=q, cycle_s=sched.cycle_s,
                           periods=np.array([round(vcu_period_s / sched.cycle_s),
                                             round(status_period_s / sched.cycle_s), PLANT_MESSAGES["INV_Status"],

@@ -163,7 +163,8 @@ def run_lockstep(machine: np.ndarray, drive: np.ndarray, load_rec: np.ndarray, x
                  sf: np.ndarray, noise: np.ndarray, law: np.ndarray, q: np.ndarray, cycle_s: float,
                  periods: np.ndarray, plant_rows: np.ndarray, ctrl_rows: np.ndarray,
                  energy_x: np.ndarray) -> tuple[int, int]:
-    """Run every cycle of ``t`` in place (``x`` the plant state, ``law`` the controller's, rows the records,
+    """Run every cycle of ``t`` in place (``x`` the plant state, ``law`` the controller's, rows the records:
+    (field, cycle), the fields of hil.node's record layouts,
     ``energy_x`` the plant state after every ``periods[P_ENERGY]``-th cycle and the last); (cycles done,
     status)."""
     n = t.shape[0]
@@ -193,13 +194,13 @@ def run_lockstep(machine: np.ndarray, drive: np.ndarray, load_rec: np.ndarray, x
         if k == 0:  # the controller node's first feedback: bumpless reset from the measured speed
             cs[1] = fb_speed * RAD_S_PER_RPM
         iq_ref, d_hat_nm, s = control_step(law, cs, speed_ref_c, fb_speed, fb_iq, memo)
-        ctrl_rows[k, 0] = k
-        ctrl_rows[k, 1] = speed_ref_c
-        ctrl_rows[k, 2] = fb_speed
-        ctrl_rows[k, 3] = iq_ref
-        ctrl_rows[k, 4] = d_hat_nm
-        ctrl_rows[k, 5] = s
-        ctrl_rows[k, 6] = 1.0  # ControllerState.RUN
+        ctrl_rows[0, k] = k
+        ctrl_rows[1, k] = speed_ref_c
+        ctrl_rows[2, k] = fb_speed
+        ctrl_rows[3, k] = iq_ref
+        ctrl_rows[4, k] = d_hat_nm
+        ctrl_rows[5, k] = s
+        ctrl_rows[6, k] = 1.0  # ControllerState.RUN
         cmd_iq, ok1 = quantise(iq_ref, q, Q_CMD_IQ)  # MCU_CurrentCmd
         cmd_id, ok2 = quantise(0.0, q, Q_CMD_ID)
         if not (ok1 and ok2):
@@ -240,29 +241,28 @@ def parameter_event(machine: np.ndarray, drive: np.ndarray, v: np.ndarray) -> No
 @njit(cache=True)
 def advance(machine: np.ndarray, drive: np.ndarray, load_rec: np.ndarray, x: np.ndarray, u: np.ndarray,
             rows: np.ndarray, k: int, t: float, ref: float, grade: float, iq_cmd: float, id_cmd: float) -> None:
-    """PlantNode.advance with the inverter running: record the state at t_k, step the physics over cycle k.
-    The vehicle-speed column holds the shaft speed [rad/s] after the step; the caller converts it with the
+    """PlantNode.advance with the inverter running: record the state at t_k (column k of ``rows``: one row
+    per field, so each signal comes out contiguous), step the physics over cycle k. The vehicle-speed row holds the shaft speed [rad/s] after the step; the caller converts it with the
     load model's own function."""
     speed = x[X_W] * RPM_PER_RAD_S
     iq = x[X_IQ]
     i_d = x[X_ID]
     run_cycle(x, machine, drive, load_rec, iq_cmd, id_cmd, True, u)
     tl = x[X_TL]
-    r = rows[k]
-    r[0] = t
-    r[1] = speed
-    r[2] = ref
-    r[3] = iq
-    r[4] = i_d
-    r[5] = iq_cmd
-    r[6] = id_cmd
-    r[7] = x[X_TE]
-    r[8] = tl
-    r[9] = tl + machine[0].b * x[X_W]
-    r[10] = x[X_W]
-    r[11] = grade
-    r[12] = 1.0  # InverterState.RUN
-    r[13] = x[X_VLIM]
+    rows[0, k] = t
+    rows[1, k] = speed
+    rows[2, k] = ref
+    rows[3, k] = iq
+    rows[4, k] = i_d
+    rows[5, k] = iq_cmd
+    rows[6, k] = id_cmd
+    rows[7, k] = x[X_TE]
+    rows[8, k] = tl
+    rows[9, k] = tl + machine[0].b * x[X_W]
+    rows[10, k] = x[X_W]
+    rows[11, k] = grade
+    rows[12, k] = 1.0  # InverterState.RUN
+    rows[13, k] = x[X_VLIM]
 
 
 @njit(cache=True, parallel=True)

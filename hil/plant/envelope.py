@@ -169,9 +169,38 @@ def current_refs_searched(t_ref, we, v, imax, rs, ld, lq, flux, pp):  # noqa: AN
     return a, t_ref / (1.5 * pp * (flux + (ld - lq) * a))
 
 
+#: the voltage headroom [A of iq] at full current and id = 0 beyond which :func:`edge_torque` skips the search
+CURRENT_LIMITED_HEADROOM_A = 1e-3
+
+
+@njit(cache=True)
+def edge_torque(sign, we, v, imax, rs, ld, lq, flux, pp):  # noqa: ANN001, ANN201
+    """The torque of :func:`max_torque` (bit for bit), without its search where its answer is known: a surface
+    machine (Ld = Lq) whose voltage circle at id = 0 leaves room beyond the full current of that sign. Its
+    torque is then largest at id = 0 (any id < 0 leaves less than the full current for iq), where the scan
+    starts; the refinement then only closes in on id = 0, and the search returns that torque. Below base
+    speed (and at standstill, which the controllers' limit memo does not keep) that is most of a drive
+    cycle's cycles."""
+    if ld == lq:
+        lo, hi, ok = iq_voltage_bounds(0.0, we, v, rs, ld, lq, flux)
+        if ok and (hi > imax + CURRENT_LIMITED_HEADROOM_A if sign > 0.0 else lo < -imax - CURRENT_LIMITED_HEADROOM_A):
+            return _edge_torque(0.0, sign, we, v, imax, rs, ld, lq, flux, pp)
+    return max_torque(sign, we, v, imax, rs, ld, lq, flux, pp)[0]
+
+
 @njit(cache=True)
 def iq_limits(w_mech, v, imax, rs, ld, lq, flux, pp):  # noqa: ANN001, ANN201
     """(lo, hi) of the torque request in iq-equivalent amperes T / (1.5 p flux) at mechanical speed w."""
+    we = pp * w_mech
+    kt = 1.5 * pp * flux
+    t_mot = edge_torque(1.0, we, v, imax, rs, ld, lq, flux, pp)
+    t_brk = edge_torque(-1.0, we, v, imax, rs, ld, lq, flux, pp)
+    return -max(t_brk, 0.0) / kt, max(t_mot, 0.0) / kt
+
+
+@njit(cache=True)
+def iq_limits_searched(w_mech, v, imax, rs, ld, lq, flux, pp):  # noqa: ANN001, ANN201
+    """:func:`iq_limits` by the full search on both sides (the reference its shortcut is tested against)."""
     we = pp * w_mech
     kt = 1.5 * pp * flux
     t_mot, _ = max_torque(1.0, we, v, imax, rs, ld, lq, flux, pp)

@@ -16,16 +16,32 @@ from numba import njit
 
 
 @njit(cache=True, fastmath=False)
+def winding_decay(rs: float, ld: float, lq: float, h: float) -> tuple[float, float, float, float]:
+    """(a11, a22, mu, exp(mu h)): the part of :func:`electrical_step`'s matrix that does not depend on the
+    speed, for a kernel that steps the same machine over many substeps (two divisions and an exponential
+    a substep saved; the same numbers)."""
+    a11 = -rs / ld
+    a22 = -rs / lq
+    mu = 0.5 * (a11 + a22)
+    return a11, a22, mu, math.exp(mu * h)
+
+
+@njit(cache=True, fastmath=False)
 def electrical_step(i_d: float, i_q: float, v_d: float, v_q: float, w_e: float,
                     rs: float, ld: float, lq: float, flux: float, h: float) -> tuple[float, float]:
     """Advance the dq currents by ``h`` seconds exactly (zero-order hold on v and w_e)."""
-    a11 = -rs / ld
+    return electrical_step_decayed(i_d, i_q, v_d, v_q, w_e, ld, lq, flux, h, winding_decay(rs, ld, lq, h))
+
+
+@njit(cache=True, fastmath=False)
+def electrical_step_decayed(i_d: float, i_q: float, v_d: float, v_q: float, w_e: float, ld: float, lq: float,
+                            flux: float, h: float, decay: tuple[float, float, float, float]) -> tuple[float, float]:
+    """:func:`electrical_step` with the machine's :func:`winding_decay` for this ``h`` computed already."""
+    a11, a22, mu, em = decay
     a12 = w_e * lq / ld
     a21 = -w_e * ld / lq
-    a22 = -rs / lq
     b1 = v_d / ld
     b2 = (v_q - w_e * flux) / lq
-    mu = 0.5 * (a11 + a22)
     det = a11 * a22 - a12 * a21
     q2 = mu * mu - det
     if q2 < -1e-12:
@@ -39,7 +55,6 @@ def electrical_step(i_d: float, i_q: float, v_d: float, v_q: float, w_e: float,
     else:
         c = 1.0
         sn = h
-    em = math.exp(mu * h)
     p11 = em * (c + sn * (a11 - mu))
     p12 = em * sn * a12
     p21 = em * sn * a21

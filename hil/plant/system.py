@@ -26,7 +26,7 @@ from hil.plant.current_loop import current_pi_step, pi_gains
 from hil.plant.envelope import current_refs
 from hil.plant.loads import NU, U_GRADE, U_TORQUE, load_model, load_step
 from hil.plant.losses import inverter_loss, iron_loss
-from hil.plant.motor import electrical_step, torque
+from hil.plant.motor import electrical_step_decayed, torque, winding_decay
 from hil.plant.params import DRIVE, MACHINE, N_OCV, record
 
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
@@ -58,6 +58,7 @@ def run_cycle(x: np.ndarray, machine: np.ndarray, drive: np.ndarray, load: np.nd
     vdc = source_voltage(d, x[state.X_Q_BAT], x[state.X_IBAT])
     x[state.X_VDC] = vdc
     idr, iqr = firmware_refs_at(d, x[X_W], dc_vmax(d, x), iq_ref, id_ref)
+    decay = winding_decay(m.rs, m.ld, m.lq, d.h_sub)
     integ_d = x[X_INTEG_D]
     integ_q = x[X_INTEG_Q]
     te_sum = 0.0
@@ -76,7 +77,7 @@ def run_cycle(x: np.ndarray, machine: np.ndarray, drive: np.ndarray, load: np.nd
             integ_d = 0.0
             integ_q = 0.0
         for _s in range(n_sub):
-            te, tl = substep(x, m, d, lp, u, enabled, v_oc)
+            te, tl = substep(x, m, d, lp, u, enabled, v_oc, decay)
             te_sum += te
             tl_sum += tl
         x[X_VD] = vd_new
@@ -90,9 +91,10 @@ def run_cycle(x: np.ndarray, machine: np.ndarray, drive: np.ndarray, load: np.nd
 
 
 @njit(cache=True)
-def substep(x, m, d, lp, u, enabled, v_oc):  # noqa: ANN001, ANN201
+def substep(x, m, d, lp, u, enabled, v_oc, decay):  # noqa: ANN001, ANN201
     """One electrical substep: currents (exact, applied voltage held), shaft and load, the energies and
-    losses of the substep (trapezoidal in the currents and speed), and the DC source. Returns (Te, TL)."""
+    losses of the substep (trapezoidal in the currents and speed), and the DC source; ``decay`` the machine's
+    :func:`~hil.plant.motor.winding_decay` for the substep. Returns (Te, TL)."""
     h = d.h_sub
     i_d = x[X_ID]
     i_q = x[X_IQ]
@@ -100,7 +102,7 @@ def substep(x, m, d, lp, u, enabled, v_oc):  # noqa: ANN001, ANN201
     vd_app = x[X_VD]
     vq_app = x[X_VQ]
     if enabled:
-        id1, iq1 = electrical_step(i_d, i_q, vd_app, vq_app, m.pp * w, m.rs, m.ld, m.lq, m.flux, h)
+        id1, iq1 = electrical_step_decayed(i_d, i_q, vd_app, vq_app, m.pp * w, m.ld, m.lq, m.flux, h, decay)
         p_term = 1.5 * 0.5 * (vd_app * (i_d + id1) + vq_app * (i_q + iq1))
         e_term = p_term * h
     else:

@@ -15,6 +15,8 @@ from hil.errors import RecordingError
 
 SIGNAL_KEYS = ("t", "speed", "speed_ref", "iq", "id", "iq_ref", "torque", "load_torque", "d_hat",
                "d_true", "sliding", "vehicle_speed", "grade", "inv_state", "ctrl_state", "voltage_limited")
+#: the controller's signals :func:`merge` puts on the plant's cycle grid (the rest are the plant's)
+HELD_CTRL_SIGNALS = ("d_hat", "sliding", "ctrl_state")
 
 
 def merge(plant: dict[str, np.ndarray], ctrl: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -22,7 +24,7 @@ def merge(plant: dict[str, np.ndarray], ctrl: dict[str, np.ndarray]) -> dict[str
     out = dict(plant)
     k = ctrl["k"].astype(np.int64) if len(ctrl.get("k", ())) else np.zeros(0, dtype=np.int64)
     valid = (k >= 0) & (k < n)
-    for name in ("d_hat", "sliding", "ctrl_state"):
+    for name in HELD_CTRL_SIGNALS:
         col = np.full(n, np.nan)
         if len(k):
             col[k[valid]] = ctrl[name][valid]

@@ -1,8 +1,8 @@
 """The memory a drive cycle costs on the protocol nodes (what `hil sim` and both daemons drive): the per-cycle
 record and nothing else that grows with the run. README "Vehicle acceptance" states the figures: the plant's
-record is 14 float64 per cycle (112 B), the scenario's per-cycle inputs 104 B (hil.scenario.Schedule), the
-controller's record 7 float64 (56 B, grown by doubling): ~0.3 kB per cycle, ~0.5 GB for an 1800 s WLTC, bounded
-by the longest scenario (3600 s). Nothing else may grow per cycle (frames, events, E2E state)."""
+record is 14 float64 per cycle (112 B), the scenario's per-cycle inputs 32 B (hil.scenario.Schedule: t and three
+float64 arrays), the controller's record 7 float64 (56 B, grown by doubling): ~0.26 kB per cycle, ~0.46 GB for an
+1800 s WLTC, bounded by the longest scenario (3600 s). Nothing else may grow per cycle (frames, events, E2E state)."""
 
 from __future__ import annotations
 
@@ -42,5 +42,5 @@ def test_a_cycle_grows_the_nodes_by_their_records_only() -> None:
     per_cycle = (long - short) / (n_long - n_short)
     plant_row = 8 * len(RECORD_FIELDS)  # 112 B
     ctrl_row = 8 * len(CTRL_RECORD_FIELDS)  # 56 B; its arrays double, so up to 2x that
-    schedule_row = 8 + 3 * (8 + 24)  # the scenario's inputs: t (float64) + 3 lists of Python floats
+    schedule_row = 8 + 3 * 8  # the scenario's inputs: t and 3 float64 arrays (they were Python float lists, 32 B each)
     assert plant_row + schedule_row <= per_cycle <= plant_row + schedule_row + 2 * ctrl_row + 16, per_cycle
