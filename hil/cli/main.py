@@ -45,6 +45,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
 
         energy = cycle_energy(model, result["cycle"]["distance_km"])
         result["energy"] = energy["energy"]
+        result["ledger"] = energy["ledger"]  # the check: battery = losses + wheels + stored, and what it misses
         if args.out:
             from hil.app.energy import write_energy_outputs
 

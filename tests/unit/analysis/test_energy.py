@@ -77,6 +77,7 @@ def test_hil_sim_prints_the_energy_object_and_its_ledger_closes(capsys: pytest.C
     saved = json.loads((out / "energy.json").read_text())
     assert saved["energy"] == e
     check = saved["ledger"]
+    assert obj["ledger"] == check  # --json prints the ledger's check beside the energy object
     assert abs(check["residual_pct"]) <= 0.5
     # the JSON's own figures add up: battery = losses + wheels + stored (+ the residual)
     total = sum(e["losses_wh"].values()) + e["wheel_wh"] + check["stored_drive_wh"]
