@@ -249,20 +249,21 @@ def advance(machine: np.ndarray, drive: np.ndarray, load_rec: np.ndarray, x: np.
     i_d = x[X_ID]
     run_cycle(x, machine, drive, load_rec, iq_cmd, id_cmd, True, u)
     tl = x[X_TL]
-    rows[0, k] = t
-    rows[1, k] = speed
-    rows[2, k] = ref
-    rows[3, k] = iq
-    rows[4, k] = i_d
-    rows[5, k] = iq_cmd
-    rows[6, k] = id_cmd
-    rows[7, k] = x[X_TE]
-    rows[8, k] = tl
-    rows[9, k] = tl + machine[0].b * x[X_W]
-    rows[10, k] = x[X_W]
-    rows[11, k] = grade
-    rows[12, k] = 1.0  # InverterState.RUN
-    rows[13, k] = x[X_VLIM]
+    r = rows[:, k]
+    r[0] = t
+    r[1] = speed
+    r[2] = ref
+    r[3] = iq
+    r[4] = i_d
+    r[5] = iq_cmd
+    r[6] = id_cmd
+    r[7] = x[X_TE]
+    r[8] = tl
+    r[9] = tl + machine[0].b * x[X_W]
+    r[10] = x[X_W]
+    r[11] = grade
+    r[12] = 1.0  # InverterState.RUN
+    r[13] = x[X_VLIM]
 
 
 @njit(cache=True, parallel=True)
