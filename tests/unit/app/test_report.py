@@ -159,8 +159,9 @@ def test_the_vehicle_section_shows_every_controller_and_makes_a_failure_visible(
     for label in ("| vehicle-urban | 0-20 s | PI |", "| vehicle-urban | 0-20 s | SMC-SMDO |"):
         assert label in section
     row = veh["runs"]["vehicle-urban"]["pi"]
-    # the 3000 rpm ramp outruns the envelope near its top: ~1 s limited (the test's own ideal: 0.95 s)
-    assert 0.5 < row["envelope_limited_s"] < 1.5
+    # the 3000 rpm ramp outruns the envelope near its top: ~1.7 s limited (the vehicle-tracking test's own
+    # ideal: 1.62 s, without the firmware's voltage margin)
+    assert 1.2 < row["envelope_limited_s"] < 2.2
     assert row["max_error_rpm"] <= 30.0 and row["off_ideal_pct"] <= 2.0
     assert f"]({veh['figures'][0]})" in section and (out / veh["figures"][0]).stat().st_size > 20_000
     # a PI detuned to the paper's soft gains cannot hold the car: the section says so, by name
