@@ -96,8 +96,8 @@ def markdown(d: ReportData) -> str:
              + narrative.figures_section(d) + tables.loop_table(d) + tables.envelope_table(d)
              + narrative.differences(d) + tables.gains_table(d) + _vehicle_md(d) + tables.appendix(d)
              + [d.robustness_md]
-             + [f"---\nWall time: {t['total_s']:.1f} s ({len(d.runs)} simulations in {t['simulations_s']:.1f} s "
-                f"on {t['workers']} process(es)).\n"])
+             + [f"---\nWall time of the sections above: {t['total_s']:.1f} s ({len(d.runs)} simulations in "
+                f"{t['simulations_s']:.1f} s on {t['workers']} process(es)).\n"])
     return "\n".join(parts)
 
 

@@ -6,6 +6,7 @@ on."""
 from __future__ import annotations
 
 import json
+import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -74,9 +75,11 @@ def append_energy_section(out_dir: Path, cfg: PlantConfig, progress: bool = True
     """Run the section and add it to the written report.md (at the end) and report.json (``energy``)."""
     if progress:
         print("report: energy, full UDDS and HWFET with smc-smdo against FASTSim (minutes)", flush=True)
+    t0 = time.perf_counter()
     section = run_energy_section(cfg)
+    wall = f"Wall time of this section: {time.perf_counter() - t0:.1f} s.\n"
     md = Path(out_dir) / "report.md"
-    md.write_text(md.read_text(encoding="utf-8") + "\n" + "\n".join(energy_markdown(section)) + "\n",
+    md.write_text(md.read_text(encoding="utf-8") + "\n" + "\n".join(energy_markdown(section)) + "\n" + wall,
                   encoding="utf-8")
     js = Path(out_dir) / "report.json"
     data = json.loads(js.read_text(encoding="utf-8"))
