@@ -17,7 +17,7 @@ import can
 from hil.canbus.bus import open_bus
 from hil.canbus.codec import DEFAULT_DBC, open_codec
 from hil.daemon.common import (DaemonOutputs, EventLog, RtChoice, Say, Stop, TxCounter, block_stop_signals,
-                               install_stop_handlers, send)
+                               install_stop_handlers, restore_stop_handlers, send)
 from hil.app.lifecycle import release_stop_signals
 from hil.daemon.outputs import finish_outputs, open_outputs
 from hil.errors import BusError, PeerLostError, RecordingError
@@ -115,7 +115,7 @@ class DaemonBase:
 
     # ------------------------------------------------------------------------------------------ life
     def run(self) -> int:
-        install_stop_handlers()
+        previous = install_stop_handlers()
         result = "completed"
         try:
             self._start()
@@ -134,7 +134,10 @@ class DaemonBase:
             raise
         finally:
             block_stop_signals()
-            self._finish(result)
+            try:
+                self._finish(result)
+            finally:
+                restore_stop_handlers(previous)
         return 2 if self.output_errors else 0
 
     def _start(self) -> None:

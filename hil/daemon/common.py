@@ -21,8 +21,14 @@ class Stop(BaseException):
     ``except Exception`` on the way (e.g. around an encode) turns a stop into an error."""
 
 
-def install_stop_handlers() -> None:
-    """SIGINT and SIGTERM raise :class:`Stop` (carrying the signal's name) in the main thread, once."""
+#: the stop signals' dispositions before :func:`install_stop_handlers` (for :func:`restore_stop_handlers`)
+StopHandlers = dict[int, Any]
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+def install_stop_handlers() -> StopHandlers:
+    """SIGINT and SIGTERM raise :class:`Stop` (carrying the signal's name) in the main thread, once.
+    Returns the handlers they replace, for :func:`restore_stop_handlers` when the daemon ends."""
     received: list[str] = []
 
     def handler(signum: int, _frame: FrameType | None) -> None:
@@ -30,14 +36,21 @@ def install_stop_handlers() -> None:
             received.append(signal.Signals(signum).name)
             raise Stop(signal.Signals(signum).name)
 
-    signal.signal(signal.SIGINT, handler)
-    signal.signal(signal.SIGTERM, handler)
+    return {sig: signal.signal(sig, handler) for sig in _STOP_SIGNALS}
 
 
 def block_stop_signals() -> None:
     """While writing outputs after a stop: ignore further SIGINT/SIGTERM so the files complete."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    for sig in _STOP_SIGNALS:
+        signal.signal(sig, signal.SIG_IGN)
+
+
+def restore_stop_handlers(previous: StopHandlers) -> None:
+    """The daemon has ended: SIGINT/SIGTERM as they were before it (a daemon run inside another process
+    must not leave them ignored there, nor in the children that process starts later: an ignored
+    disposition survives exec). A handler not set from Python (None) goes back to the default."""
+    for sig, handler in previous.items():
+        signal.signal(sig, signal.SIG_DFL if handler is None else handler)
 
 
 @dataclass

@@ -2,11 +2,18 @@
 
 from __future__ import annotations
 
+import os
+import signal
+import subprocess
+import sys
+import time
+
 import can
 
 import pytest
 
 from hil.canbus.busload import BusProfile
+from hil.daemon.base import DaemonBase, DaemonSettings
 from hil.daemon.common import EventLog, PeakHold, Say, TxCounter
 
 
@@ -54,3 +61,54 @@ def test_event_log_keeps_says_and_records() -> None:
     said.extend(say.lines)
     assert log.stats() == [{"t": 1.25, "text": "SAFE"}]
     assert recorded == [(1.25, "SAFE")] and said == ["t=1.250 s: SAFE"]
+
+
+class _Daemon(DaemonBase):
+    """A daemon with no bus and no outputs: only run()'s handling of the stop signals is exercised."""
+
+    def __init__(self, body) -> None:
+        super().__init__(DaemonSettings(bus="virtual"), Say("x", quiet=True))
+        self.body = body
+        self.during: list[object] = []
+        self.finished: list[str] = []
+
+    def _start(self) -> None:
+        self.during.append(signal.getsignal(signal.SIGINT))
+
+    def _body(self) -> None:
+        self.body()
+
+    def _finish(self, result: str) -> None:
+        self.during.append(signal.getsignal(signal.SIGINT))
+        self.finished.append(result)
+
+
+@pytest.mark.parametrize("stop", [None, signal.SIGINT, signal.SIGTERM])
+def test_a_daemon_run_in_process_leaves_the_stop_signals_as_it_found_them(stop) -> None:
+    mine = lambda _signum, _frame: None  # noqa: E731  (a handler of the hosting process)
+    before = {sig: signal.signal(sig, h) for sig, h in ((signal.SIGINT, signal.default_int_handler),
+                                                       (signal.SIGTERM, mine))}
+    try:
+        daemon = _Daemon(lambda: stop is not None and os.kill(os.getpid(), stop))
+        assert daemon.run() == 0
+        assert daemon.finished == ["completed" if stop is None else f"stopped by {signal.Signals(stop).name}"]
+        # the daemon's own handler while it ran, its outputs written with further stops ignored
+        assert daemon.during[0] not in (signal.default_int_handler, signal.SIG_IGN)
+        assert daemon.during[1] == signal.SIG_IGN
+        # and afterwards the host's handlers again: SIGINT interrupts, SIGTERM reaches the host's handler
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+        assert signal.getsignal(signal.SIGTERM) is mine
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(1.0)  # the handler runs at the next bytecode boundary; bounded in case it never does
+    finally:
+        for sig, handler in before.items():
+            signal.signal(sig, handler)
+
+
+def test_a_child_started_after_an_in_process_daemon_does_not_inherit_an_ignored_sigint() -> None:
+    # an ignored disposition survives exec (a handler does not): the leak the Rerun proxy test once met
+    assert _Daemon(lambda: None).run() == 0
+    child = subprocess.run([sys.executable, "-c", "import signal; print(signal.getsignal(signal.SIGINT))"],
+                           capture_output=True, text=True, timeout=60)
+    assert "default_int_handler" in child.stdout, child.stdout

@@ -360,9 +360,6 @@ def test_live_stream_reaches_a_late_grpc_proxy_and_survives_its_death(tmp_path: 
             proxy = subprocess.Popen(  # the viewer side starts late
                 [T.rerun_cli(), "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port), "--save", str(live)],
                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
-                # SIGINT at its default: a daemon run in-process earlier in the suite leaves it ignored
-                # (hil.daemon.common.block_stop_signals), and an ignored disposition is inherited across exec
-                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
             )
             deadline = time.monotonic() + 15
             while not (rec.viewer_status or "").startswith("connected"):
