@@ -186,7 +186,10 @@ class FilteredBus(can.BusABC):
     valid CAN frame (dropped: a third node cannot stop a receiver with them).
     """
 
-    ECHO_WINDOW = 64  # transmissions remembered for matching their echoes
+    #: transmissions remembered for matching their echoes: a receiver draining a backlog (a loaded host, a
+    #: stall) reads an echo hundreds of its own frames late, and an echo taken for a foreign frame is a false
+    #: intrusion (measured: 267 log lines late, with 64 remembered). ~1.6 s of the plant's own traffic.
+    ECHO_WINDOW = 4096
 
     def __init__(self, inner: can.BusABC, own_ids: Iterable[int], *, echoes: bool = True) -> None:
         self.inner = inner
@@ -195,7 +198,10 @@ class FilteredBus(can.BusABC):
         self.own_dropped = 0
         self.own_id_foreign = 0
         self.malformed = 0  # received datagrams that were no valid CAN frame (dropped)
-        self._sent: deque[tuple[int, bytes]] = deque(maxlen=self.ECHO_WINDOW)
+        # the transmissions awaiting their echo, oldest first, and for each frame the serials still pending
+        self._sent: deque[tuple[tuple[int, bytes], int]] = deque()
+        self._pending: dict[tuple[int, bytes], deque[int]] = {}
+        self._serial = 0
         self._ready = False
         super().__init__(channel=getattr(inner, "channel", None))
         self._ready = True
@@ -232,16 +238,30 @@ class FilteredBus(can.BusABC):
         return self.recv(timeout), True
 
     def _is_echo(self, msg: can.Message) -> bool:
+        """Whether ``msg`` is the echo of a remembered transmission of the same frame (its oldest one)."""
         key = (msg.arbitration_id, bytes(msg.data))
-        if not self.echoes or key not in self._sent:
+        pending = self._pending.get(key) if self.echoes else None
+        if not pending:
             return False
-        self._sent.remove(key)
+        pending.popleft()
+        if not pending:
+            del self._pending[key]
         return True
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self.inner.send(msg, timeout)
         if self.echoes and msg.arbitration_id in self.own_ids:
-            self._sent.append((msg.arbitration_id, bytes(msg.data)))
+            key = (msg.arbitration_id, bytes(msg.data))
+            self._serial += 1
+            self._pending.setdefault(key, deque()).append(self._serial)
+            self._sent.append((key, self._serial))
+            if len(self._sent) > self.ECHO_WINDOW:  # forget the oldest, if its echo never came
+                old, serial = self._sent.popleft()
+                pending = self._pending.get(old)
+                if pending and pending[0] == serial:
+                    pending.popleft()
+                    if not pending:
+                        del self._pending[old]
 
     def _send_periodic_internal(self, msgs: Any, period: float, duration: float | None = None,
                                 autostart: bool = True, modifier_callback: Any = None) -> Any:

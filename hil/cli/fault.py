@@ -6,7 +6,9 @@ Kinds:
   spoof    frames of --message with plausible payloads but a wrong CRC (a node impersonating another)
   spoof-valid  a node that knows the protocol: after each genuine frame of --message, a frame with the next
            alive counter and a valid CRC carrying --set values (default: iq* -40 A for MCU_CurrentCmd,
-           500 rpm for VCU_SpeedRequest); E2E alone cannot tell it from the genuine sender
+           500 rpm for VCU_SpeedRequest); E2E alone cannot tell it from the genuine sender. It keeps pace:
+           a genuine frame older than half the message's period when it gets to it (a backlog, a loaded
+           host) is not answered, only fresh ones (an answer to an old frame would carry a stale counter)
   stale    replays the last frame it heard of --message again and again (a frozen counter)
 
 With --secoc-key FILE the rogue speaks the authenticated profile with the key in FILE (give it a wrong key: a
@@ -148,6 +150,7 @@ def _spoof_valid(args: argparse.Namespace, codec) -> int:
 
     overrides = _overrides(args, codec)
     target, enc = codec.frame_id(args.message), codec.encoder(args.message)
+    stale_s = 0.5 * codec.cycle_time_s(args.message)  # a genuine frame older than this is not answered
     # its own ID is the genuine sender's too: only the echoes of its own frames are dropped (udp_multicast)
     bus = open_bus(args.bus, fd=codec.profile.is_fd, own_tx_ids={target})
     sent = errors = heard = 0
@@ -164,7 +167,7 @@ def _spoof_valid(args: argparse.Namespace, codec) -> int:
             if decoded is None or decoded.counter is None or not decoded.crc_ok:
                 continue
             heard += 1
-            if heard <= args.after:
+            if heard <= args.after or (genuine.timestamp and time.time() - genuine.timestamp > stale_s):
                 continue
             if codec.secured:  # the best a node without the key can do: the next freshness value
                 enc.next_fv = int.from_bytes(genuine.data[AUTHENTIC_BYTES:AUTHENTIC_BYTES + FV_BYTES], "little") + 1

@@ -83,6 +83,8 @@ class DaemonBase:
             send(bus, msg, self.tx, self.log)
 
     def log_rx(self, msg: can.Message) -> None:
+        """Log a received frame (direction R: python-can on socketcan marks frames from this host not rx)."""
+        msg.is_rx = True
         if self.log is not None:
             self.log.write(msg)
 

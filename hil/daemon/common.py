@@ -112,8 +112,9 @@ class PeakHold:
 
 
 def send(bus: can.BusABC, msg: can.Message, tx: TxCounter, log: Any | None) -> bool:
-    """Send one frame (non-blocking) and log it; a full transmit queue is counted, never raised."""
+    """Send one frame (non-blocking) and log it (direction T); a full transmit queue is counted, never raised."""
     msg.timestamp = time.time()
+    msg.is_rx = False  # the CAN log's direction flag: sent by this node
     try:
         bus.send(msg, timeout=0.0005)
     except (can.CanError, OSError) as exc:

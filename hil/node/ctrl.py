@@ -177,13 +177,13 @@ class CtrlNode:
             return []
         own = self.own_ids.get(msg.arbitration_id) if not msg.is_extended_id else None
         if own is not None:
-            return self._intrusion(self.intrusion.on_own_id(own, t, self.scenario_time(t)), t)
+            return self._intrusion(self.intrusion.on_own_id(own, t, self.scenario_time(t), bytes(msg.data), msg.timestamp), t)
         decoded, state = self.tracker.on_frame(msg, t)
         if decoded is None:
             return []
         if decoded.name in ("VCU_SpeedRequest", "INV_Feedback"):
             finding = self.intrusion.on_checked(decoded.name, state, decoded.counter, bytes(msg.data), t,
-                                                self.scenario_time(t))
+                                                self.scenario_time(t), msg.timestamp)
             if finding is not None and decoded.name == "VCU_SpeedRequest":
                 self.request_doubtful = True  # the held reference may be the rogue's
             out = self._intrusion(finding, t)

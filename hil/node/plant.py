@@ -59,7 +59,7 @@ class CmdVerdict(IntEnum):
 
     OTHER = 0  #: not a command (tracked only)
     REJECTED = 1  #: command failed its E2E check
-    STALE = 2  #: E2E-valid command answering older feedback: not acted on
+    STALE = 2  #: E2E-valid command answering older feedback, or a second answer to one feedback: not acted on
     RESYNC = 3  #: valid command counted towards leaving SAFE, not latched
     LATCHED = 4  #: valid command latched (answering the previous feedback)
     FRESH = 5  #: valid command latched, answering the latest feedback
@@ -85,6 +85,9 @@ class PlantNode:
         self.misses = 0  # deadline misses (fed by a real-time driver)
         self.k_now = 0  # the cycle of the last tick
         self.fb_counter = 0  # alive counter of the latest INV_Feedback (sent or swallowed)
+        self.fb_serial = 0  # INV_Feedback frames so far (sent or swallowed): which feedback a command answers
+        self.answer: tuple[int, tuple[float, float]] | None = None  # (feedback serial, values) of the latched one
+        self.second_answers = 0
         self.fb_frame: can.Message | None = None  # the latest INV_Feedback frame (None: a fault kept it)
         self.fresh = False  # a valid command answering the latest feedback arrived since the last tick
         self.last_valid_cmd = math.inf
@@ -131,12 +134,13 @@ class PlantNode:
             return CmdVerdict.REJECTED
         own = self.own_ids.get(msg.arbitration_id) if not msg.is_extended_id else None
         if own is not None:
-            self._intrusion(self.intrusion.on_own_id(own, t), t)
+            self._intrusion(self.intrusion.on_own_id(own, t, self.t_sim(self.k_now), bytes(msg.data), msg.timestamp), t)
             return CmdVerdict.REJECTED
         decoded, state = self.tracker.on_frame(msg, t)
         if decoded is None or decoded.name != "MCU_CurrentCmd":
             return CmdVerdict.OTHER
-        finding = self.intrusion.on_checked(decoded.name, state, decoded.counter, bytes(msg.data), t)
+        finding = self.intrusion.on_checked(decoded.name, state, decoded.counter, bytes(msg.data), t,
+                                            self.t_sim(self.k_now), msg.timestamp)
         self._intrusion(finding, t)
         if self.intrusion.active(t):
             self.resync_count = 0
@@ -152,6 +156,12 @@ class PlantNode:
             # and no proof of a live controller
             self.stale_commands += 1
             self.resync_count = 0
+            return CmdVerdict.STALE
+        if self._second_answer(echo, v):
+            self.second_answers += 1
+            self.resync_count = 0
+            self._intrusion(self.intrusion.on_second_answer(decoded.name, t, self.t_sim(self.k_now),
+                                                            decoded.counter, bytes(msg.data), msg.timestamp), t)
             return CmdVerdict.STALE
         # a frame stamped before the newest valid one (a backlog drained late) never makes it older
         self.last_valid_cmd = t if self.last_valid_cmd == math.inf else max(self.last_valid_cmd, t)
@@ -171,7 +181,24 @@ class PlantNode:
             self.resumes.append(t_sim)
             self._event(t_sim, f"inverter RUN again after {self.resync_count} valid commands")
         model.latch(float(v["CurrentCmd_IqRef"]), float(v["CurrentCmd_IdRef"]), bool(v["CurrentCmd_Enable"]))
+        if v["CurrentCmd_Enable"]:
+            self.answer = (self._answered_serial(echo), (float(v["CurrentCmd_IqRef"]), float(v["CurrentCmd_IdRef"])))
         return CmdVerdict.FRESH if fresh else CmdVerdict.LATCHED
+
+    def _answered_serial(self, echo: int) -> int:
+        return self.fb_serial - (self.fb_counter - echo) % COUNTER_MODULO
+
+    def _second_answer(self, echo: int, v: dict[str, Any]) -> bool:
+        """An enabled command answering the feedback the latched one answered, with other currents. One
+        controller answers each feedback once (one speed-loop step); its cyclic repeat carries the same
+        values, its safe command disables the drive (always taken). So this is a second transmitter
+        answering after the genuine one (its frame then has the next counter and passes E2E): an intrusion,
+        and the frame is not acted on."""
+        if not v["CurrentCmd_Enable"] or self.answer is None:
+            return False
+        serial, values = self.answer
+        return serial == self._answered_serial(echo) and values != (float(v["CurrentCmd_IqRef"]),
+                                                                   float(v["CurrentCmd_IdRef"]))
 
     # ------------------------------------------------------------------------------------------ cycle
     def tick(self, k: int, t: float) -> list[can.Message]:
@@ -187,6 +214,7 @@ class PlantNode:
             msg, counter = self.tx.frame(name, self._payload(name, k, t), t_sim)
             if name == "INV_Feedback":
                 self.fb_counter, self.fb_frame = counter, msg
+                self.fb_serial += 1
             if msg is not None:
                 out.append(msg)
         return out
@@ -227,6 +255,7 @@ class PlantNode:
                 self._enter_safe(j, self.t_sim(j), f"no valid command for {self.cmd_timeout_s * 1e3:g} ms "
                                                    "(the plant was stalled)")
             self.model.advance(j)
+        self.k_now = stop - 1  # the last cycle simulated: a frame handled next acts from the cycle after it
 
     def _supervise(self, k: int, t: float) -> None:
         """Before cycle k: count a stale command; enter the safe state on a command timeout."""
@@ -304,6 +333,7 @@ class PlantNode:
             "cycles": self.model.k,
             "skipped_slots": [{"t": t, "n": n} for t, n in self.skips],
             "stale_command_cycles": self.stale_cycles, "stale_commands_rejected": self.stale_commands,
+            "second_answers_rejected": self.second_answers,
             "faults_applied": dict(self.faults.applied),
             "e2e": self.tracker.checkers["MCU_CurrentCmd"].counts(),
             "unknown_frames": self.tracker.unknown_frames,

@@ -312,6 +312,30 @@ def test_a_frame_with_an_own_id_that_is_no_echo_is_delivered_and_counted_as_fore
             b.shutdown()
 
 
+def test_an_echo_read_hundreds_of_own_frames_late_is_still_an_echo_and_the_window_is_bounded():
+    # a receiver draining a backlog reads its echoes long after it sent them: they are no foreign frames
+    # (a false intrusion); an echo older than ECHO_WINDOW transmissions is forgotten, memory stays bounded
+    ch = chan()
+    echoing = can.Bus(interface="virtual", channel=ch, receive_own_messages=True)
+    node = FilteredBus(echoing, {0x050, 0x060})
+    rogue = can.Bus(interface="virtual", channel=ch)
+    try:
+        n = 600
+        for i in range(n):  # 16 distinct payloads, as an alive counter gives: each frame sent ~37 times
+            node.send(can.Message(arbitration_id=0x050 + 0x10 * (i % 2), data=bytes([i % 16]), is_extended_id=False))
+        rogue.send(can.Message(arbitration_id=0x050, data=b"rogue", is_extended_id=False))
+        got = node.recv(1.0)
+        assert bytes(got.data) == b"rogue" and (node.own_dropped, node.own_id_foreign) == (n, 1)
+        assert node._pending == {}  # every remembered transmission met its echo
+        for _ in range(FilteredBus.ECHO_WINDOW + 10):  # sent, echoes never read
+            node.send(can.Message(arbitration_id=0x060, data=b"y", is_extended_id=False))
+        assert len(node._sent) == FilteredBus.ECHO_WINDOW
+        assert sum(len(q) for q in node._pending.values()) == FilteredBus.ECHO_WINDOW
+    finally:
+        for b in (node, rogue):
+            b.shutdown()
+
+
 @pytest.mark.skipif(not NETNS_OK, reason="cannot create a network namespace here")
 def test_enter_private_netns_and_multicast_echo_filter_in_a_child():
     code = r"""

@@ -5,7 +5,9 @@ from __future__ import annotations
 import pytest
 
 from hil.canbus.e2e import COUNTER_MODULO, MAX_DELTA_COUNTER, E2EChecker
-from hil.node.intrusion import HOLD_S, IntrusionMonitor
+import random
+
+from hil.node.intrusion import DETECTION_WINDOW_CYCLES, HOLD_S, IntrusionMonitor
 
 CYCLE = 1e-3
 
@@ -100,5 +102,41 @@ def test_an_own_id_from_the_bus_is_an_intrusion_at_once_and_one_event_per_hold_w
     assert mon.on_own_id("VCU_SpeedRequest", 1.0 + HOLD_S / 2) is None  # same episode: counted, no new event
     assert mon.frames == {"VCU_SpeedRequest": 2}
     assert mon.on_own_id("VCU_SpeedRequest", 1.0 + 3 * HOLD_S) is not None
-    assert [t for t, _ in mon.findings] == [1.0, 1.0 + 3 * HOLD_S]
+    assert [f.t for f in mon.findings] == [1.0, 1.0 + 3 * HOLD_S]
     assert mon.stats()["intrusion_frames"] == {"VCU_SpeedRequest": 3}
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_the_detection_window_is_counted_in_cycles_of_the_victim_message_whatever_the_arrival_times(seed):
+    # a receiver that runs late or stalls sees the same frames in the same order at other times: here every
+    # arrival gap between half a period (so the first-conflict rule, which looks at times, never fires) and
+    # 8 periods (a stall); the rogue's c+1 after each genuine c. (A drained backlog, gaps near 0, is found at
+    # the first conflict: test_a_spoofer_with_counter_plus_one_after_each_genuine_frame_is_found_at_the_first...)
+    rng = random.Random(seed)
+    order = with_rogue(200, 0.080, 50e-6)
+    t, frames = 0.0, []
+    for _t, c, d in order:
+        t += rng.uniform(0.5, 8.0) * CYCLE
+        frames.append((t, c, d))
+    mon, found = feed(frames)
+    assert found, "the rogue was not found"
+    hit = mon.findings[0]
+    at = next(i for i, (ft, c, d) in enumerate(frames) if ft == found[0][0] and (c, d) == (hit.counter, hit.data))
+    first_rogue = next(i for i, (_t, _c, d) in enumerate(frames) if d == b"\xd8\xff")
+    genuine_between = sum(1 for _t, _c, d in frames[first_rogue + 1:at + 1] if d != b"\xd8\xff")
+    assert genuine_between <= DETECTION_WINDOW_CYCLES, (seed, genuine_between, hit)
+
+
+def test_a_backlog_handled_late_is_judged_on_its_receive_stamps_not_on_the_handling_time():
+    # one sender; 16 frames lost (the kernel dropped them from a full queue), so the next frame repeats the
+    # counter of the last one with other data. Handled 0.1 ms apart after a stall (node time), they came 16
+    # periods apart (receive stamps): one sender, no intrusion
+    checker, mon = E2EChecker(0.005, MAX_DELTA_COUNTER), IntrusionMonitor()
+    frames = [(k, k % COUNTER_MODULO, bytes([k % 256, 1])) for k in range(20)] + \
+             [(k, k % COUNTER_MODULO, bytes([k % 256, 1])) for k in range(36, 40)]
+    found = []
+    for i, (k, counter, data) in enumerate(frames):
+        t_node = 0.100 + i * 1e-4 if k >= 10 else k * CYCLE  # frames 10.. handled late, in a burst
+        state = checker.check(counter, True, True, t_node)
+        found.append(mon.on_checked("MCU_CurrentCmd", state, counter, data, t_node, rx_stamp=1000.0 + k * CYCLE))
+    assert found == [None] * len(frames), [f for f in found if f]

@@ -61,17 +61,20 @@ def test_a_spoofer_of_the_command_is_detected_at_the_first_conflict_and_the_plan
     st = node.stats()
     assert [f["t"] for f in st["intrusions"]], st["intrusions"]
     t_found = st["intrusions"][0]["t"]
-    # the rogue's first frame came at 0.200 15; the genuine frame of the next cycle repeats its counter
-    assert t_found == pytest.approx(0.201 + 100e-6)
-    assert "within half a period" in st["intrusions"][0]["text"]
+    # the rogue's first frame came at 0.200 15, a second answer to the feedback of cycle 200: found at once,
+    # stamped with that cycle's scenario time (as the plant's events are)
+    assert t_found == pytest.approx(0.200)
+    assert "second answer" in st["intrusions"][0]["text"]
     assert "MCU_CurrentCmd" in st["intrusions"][0]["text"]
     assert st["safe_state_entries_s"] and 0 <= t_found - st["safe_state_entries_s"][0] < CYCLE
     assert node.state == InverterState.SAFE  # and it stays there while the rogue keeps sending
     assert st["intrusion_frames"]["MCU_CurrentCmd"] >= 90  # every contested frame after detection counted
-    # the rogue's −40 A was in the latched command for at most the detection window
+    # the rogue's −40 A was never latched: each of its frames answers a feedback the genuine command had
+    # answered already (a second answer, refused before the monitor's finding too)
     rec = node.trimmed_record()
     rogue = [k for k in range(len(rec["iq_ref"])) if rec["iq_ref"][k] < 0]
-    assert rogue == [201], rogue  # latched at 0.200 15, applied over cycle 201, SAFE before cycle 202
+    assert rogue == [], rogue
+    assert st["second_answers_rejected"] >= 1
     # INV_Status: SAFE with the intrusion bit (6) from the detection on
     late = statuses[-5:]
     assert all(s["InvSt_State"] == int(InverterState.SAFE) and int(s["InvSt_Faults"]) & (1 << 6) for s in late)

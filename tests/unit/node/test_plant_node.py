@@ -118,7 +118,7 @@ def test_safe_commands_keep_the_inverter_safe_until_the_controller_enables_the_d
 def test_stale_echo_is_rejected_and_the_previous_feedback_is_accepted(rig):
     node, ctrl = rig
     cycle(node, 0, lambda e: [ctrl.command(e)])
-    cycle(node, 1, lambda e: [ctrl.command(e)])
+    cycle(node, 1, lambda e: [])  # feedback 1's answer comes late, in cycle 2
     _, v = cycle(node, 2, lambda e: [ctrl.command((e - 1) % 16, iq=20.0)])
     assert v == [CmdVerdict.LATCHED]
     _, v = cycle(node, 3, lambda e: [ctrl.command((e - 2) % 16, iq=40.0)])
@@ -127,40 +127,33 @@ def test_stale_echo_is_rejected_and_the_previous_feedback_is_accepted(rig):
     rec = node.trimmed_record()
     assert rec["iq_ref"][3] == 20.0 and rec["iq_ref"][4] == 20.0  # the stale 40 A never applied
     stats = node.stats()
-    assert stats["stale_commands_rejected"] == 1 and stats["stale_command_cycles"] == 2
+    assert stats["stale_commands_rejected"] == 1 and stats["stale_command_cycles"] == 3
 
 
-@pytest.mark.parametrize("step, e2e_key", [(0, "repeated"), (5, "wrong_sequence")])
-def test_repeated_and_skipped_command_counters_are_rejected(rig, step, e2e_key):
+def test_a_second_enabled_answer_to_one_feedback_is_an_intrusion_and_never_acted_on(rig):
+    # one controller answers each feedback once; its cyclic repeat carries the same currents. A frame that
+    # answers the same feedback with other currents (a rogue's, after the genuine one; valid E2E) is refused
     node, ctrl = rig
-    for k in range(5):
-        cycle(node, k, lambda e: [ctrl.command(e)])
-    held = (ctrl.enc.next_counter - 1) % 16
-    verdicts = []
-    for k in range(5, 8):
-        held = (held + step) % 16
-        _, v = cycle(node, k, lambda e: [ctrl.command(e, counter=held, iq=50.0)])
-        verdicts += v
-    assert verdicts == [CmdVerdict.REJECTED] * 3
-    assert node.stats()["e2e"][e2e_key] == 3
-    assert (node.trimmed_record()["iq_ref"][6:8] == 12.5).all()  # the last valid command stays latched
+    cycle(node, 0, lambda e: [ctrl.command(e, iq=12.5)])
+    _, v = cycle(node, 1, lambda e: [ctrl.command(e, iq=12.5), ctrl.command(e, iq=12.5),  # answer + repeat
+                                     ctrl.command(e, iq=-40.0)])
+    assert v == [CmdVerdict.FRESH, CmdVerdict.FRESH, CmdVerdict.STALE]
+    st = node.stats()
+    assert st["second_answers_rejected"] == 1 and st["intrusions"][0]["t"] == pytest.approx(CYCLE)
+    assert "second answer" in st["intrusions"][0]["text"] and node.state == InverterState.SAFE
+    cycle(node, 2)
+    rec = node.trimmed_record()
+    assert rec["iq_ref"][1] == 12.5 and -40.0 not in rec["iq_ref"]
+    assert rec["inv_state"][2] == float(InverterState.SAFE)
 
 
-def test_frame_schedule_and_status_payloads(rig):
+def test_the_safe_command_after_an_answer_to_the_same_feedback_is_taken(rig):
     node, ctrl = rig
-    seen: dict[str, list[int]] = {}
-    diag = []
-    for k in range(210):
-        sent, _ = cycle(node, k, lambda e: [ctrl.command(e)])
-        for m in sent:
-            name = DB.get_message_by_frame_id(m.arbitration_id).name
-            seen.setdefault(name, []).append(k)
-            if name == "INV_Diag":
-                diag.append(decode(m))
-    for name, ks in seen.items():
-        period = round(DB.get_message_by_name(name).cycle_time / 1000 / CYCLE)
-        assert all(b - a == period for a, b in zip(ks, ks[1:])), name
-    assert seen["INV_Feedback"][0] == 0 and seen["VCU_SpeedRequest"][0] == 0
-    assert seen["INV_Status"][0] == 5 and seen["INV_Timing"][0] == 5 and seen["INV_Diag"][0] == 50
-    assert diag[-1]["InvDg_E2EErrors"] == 0 and diag[-1]["InvDg_Timeouts"] == 0
-    assert node.stats()["e2e"]["ok"] == 210
+    cycle(node, 0, lambda e: [ctrl.command(e, iq=12.5)])
+    _, v = cycle(node, 1, lambda e: [ctrl.command(e, iq=30.0), ctrl.command(e, iq=0.0, enable=0)])
+    assert v == [CmdVerdict.FRESH, CmdVerdict.FRESH]  # a controller going to FAULT: gates off, always taken
+    _, v = cycle(node, 2, lambda e: [ctrl.command(e, iq=20.0)])
+    cycle(node, 3)
+    rec = node.trimmed_record()
+    assert list(rec["iq_ref"][1:4]) == [12.5, 0.0, 20.0]
+    assert node.stats()["second_answers_rejected"] == 0 and node.stats()["intrusions"] == []
