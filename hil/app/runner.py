@@ -95,6 +95,7 @@ class RunOptions:
     twin: bool = True  # compare with `hil sim` of the same scenario (its lock-step twin) for the verdict
     dbc: Path | str | None = None  # the DBC (None: by ``fd``)
     fd: bool | None = None  # the CAN FD profile (None: $HIL_CAN_FD, else classical CAN)
+    secoc_key: Path | str | None = None  # the authenticated profile with this key file (both daemons)
     stop: StopSignals | None = None  # already noting stop signals (the CLI installs it first thing)
     scenario_arg: str | None = None  # what the user named (a path stays a path)
 
@@ -151,6 +152,8 @@ def _commands(opts: RunOptions, bus: str, out: Path, rec_id: str, dbc: Path) -> 
         common += ["--config", str(opts.config)]
     if opts.rerun_connect:
         common += ["--rerun-connect", opts.rerun_connect]
+    if opts.secoc_key is not None:
+        common += ["--secoc-key", str(opts.secoc_key)]
     scenario_arg = opts.scenario_arg or opts.scenario.name
     ctrl_cmd = _daemon_cmd("hil.cli.ctrl") + common + [
         "--controller", opts.controller, "--scenario", scenario_arg,
@@ -238,7 +241,7 @@ def run(opts: RunOptions, progress: Any = None) -> dict[str, Any]:
     bus = choose_bus(opts.bus)
     out = check_out_dir(opts.out)
     rec_id = str(uuid.uuid4())
-    dbc = dbc_path(opts.dbc, opts.fd)
+    dbc = dbc_path(opts.dbc, opts.fd, opts.secoc_key is not None)
     can_info = can_profile(dbc)  # a bad DBC stops the run here, before any process starts
     plant_cmd, ctrl_cmd = _commands(opts, bus, out, rec_id, dbc)
     for stale in ("plant.started", "plant.npz", "ctrl.npz", "plant.json", "ctrl.json", "ctrl2.npz",
@@ -339,7 +342,8 @@ def _twin_metrics(opts: RunOptions) -> dict[str, Any] | None:
     from hil.config import load_plant_config
 
     sim = simulate(opts.scenario, opts.controller, gain_set(opts.gains, opts.gains_file)[1],
-                   load_plant_config(opts.config), Quantisers.from_dbc(dbc_path(opts.dbc, opts.fd)))
+                   load_plant_config(opts.config),
+                   Quantisers.from_dbc(dbc_path(opts.dbc, opts.fd, opts.secoc_key is not None)))
     return compute_metrics(sim, opts.scenario, has_observer=has_observer(opts.controller))
 
 

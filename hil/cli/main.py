@@ -28,7 +28,8 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     if args.out:
         check_out_dir(Path(args.out))
     signals, why_nodes, react, model = _sim_signals(scenario, args.controller, gains, plant_cfg,
-                                                    dbc_path(args.dbc, args.fd))
+                                                    dbc_path(args.dbc, args.fd, args.secoc_key is not None),
+                                                    args.secoc_key)
     metrics = compute_metrics(signals, scenario, has_observer=has_observer(args.controller))
     if args.out:
         out = Path(args.out)
@@ -68,17 +69,25 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _sim_signals(scenario, controller, gains, plant_cfg, dbc):  # noqa: ANN001, ANN202
+def _sim_signals(scenario, controller, gains, plant_cfg, dbc, secoc_key=None):  # noqa: ANN001, ANN202
     """The run on the compiled path (:mod:`hil.compiled`, bit-identical to the nodes, no protocol reactions in
     a run it applies to), or on the Python nodes where it does not: (signals, why the nodes ran or None, the
-    nodes' reactions, the plant model at the end: what a cycle's energy ledger reads)."""
+    nodes' reactions, the plant model at the end: what a cycle's energy ledger reads). With ``secoc_key`` (the
+    authenticated profile) always the nodes: they seal and verify every frame with that key."""
     from hil.app.sim import default_codec, reactions, simulate_nodes
+    from hil.canbus.codec import open_codec
     from hil.compiled import compiled_run
 
-    run, why = compiled_run(scenario, controller, gains, plant_cfg, dbc=dbc)
+    if secoc_key is not None:
+        run, why = None, "the authenticated profile (--secoc-key): the nodes seal and verify every frame"
+        codec = open_codec(dbc, secoc_key)
+    else:
+        run, why = compiled_run(scenario, controller, gains, plant_cfg, dbc=dbc)
+        codec = None
     if run is not None:
         return run[0], None, {}, run[1]
-    signals, plant, ctrl = simulate_nodes(scenario, controller, gains, plant_cfg, codec=default_codec(dbc))
+    signals, plant, ctrl = simulate_nodes(scenario, controller, gains, plant_cfg,
+                                          codec=codec if codec is not None else default_codec(dbc))
     return signals, why, reactions(plant, ctrl), plant.model
 
 
@@ -101,13 +110,17 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
         scenario_cycle(scenario, plant_cfg)
     check_out_dir(Path(args.out))
+    if args.secoc_key is not None:  # a missing or bad key, or another profile's --dbc: one line, before any process
+        from hil.canbus.codec import dbc_path, open_codec
+
+        open_codec(dbc_path(args.dbc, args.fd, True), args.secoc_key)
     opts = RunOptions(scenario=scenario, scenario_arg=args.scenario, controller=args.controller,
                       gains=args.gains, gains_file=gains_file, bus=args.bus, lockstep=args.lockstep,
                       out=Path(args.out),
                       config=Path(args.config) if args.config else None, rt=args.rt,
                       rrd=not args.no_rrd, rerun_connect=args.rerun_connect,
                       kill_ctrl_at_s=args.kill_ctrl_at, restart_after_s=args.restart_after, twin=args.twin,
-                      dbc=args.dbc, fd=args.fd, stop=_EARLY_STOP)
+                      dbc=args.dbc, fd=args.fd, secoc_key=args.secoc_key, stop=_EARLY_STOP)
     say = (lambda s: print(f"hil run: {s}", file=_sys.stderr, flush=True)) if not args.json else None
     result = run(opts, progress=say)
     if args.json:
@@ -202,7 +215,7 @@ def _add_run_parser(sub: argparse._SubParsersAction) -> None:
                    help="auto (default): vcan0 if it exists, else udp_multicast in a private network "
                         "namespace; or any --bus spec of hil-plant")
     p.add_argument("--lockstep", action="store_true", help="deterministic lock-step instead of real time")
-    add_dbc_args(p)
+    add_dbc_args(p, secoc=True)
     p.add_argument("--no-rt", dest="rt", action="store_false", default=True,
                    help="skip the daemons' real-time set-up")
     p.add_argument("--out", metavar="DIR", default="out/run",
@@ -231,7 +244,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", help="scenario name (config/scenarios/NAME.yaml) or path to a YAML file")
     add_controller_args(p)
     add_plant_args(p)
-    add_dbc_args(p)
+    add_dbc_args(p, secoc=True)
     p.add_argument("--out", metavar="DIR", help="write DIR/signals.npz")
     p.add_argument("--json", action="store_true", help="print one JSON object with the metrics")
     p.set_defaults(func=_cmd_sim)

@@ -56,6 +56,9 @@ EARLY_PERIODS = 0.5
 #: receiver drains a backlog at once, and neither changes the count)
 ALTERNATIONS = 2
 MEMORY_FRAMES = 25
+#: a REPEATED frame this many periods or more after its accepted twin is the counter gone round after lost
+#: frames (one sender), not a second sequence (a rogue's twin comes within a period)
+WRAP_PERIODS = COUNTER_MODULO // 2
 _FOREVER = -(1 << 62)
 
 
@@ -67,7 +70,7 @@ class _Sequence:
     conflict_at: int | None = None  # frame number of a conflicting frame waiting for the accepted one after it
     alternations: int = 0
     alternation_at: int = _FOREVER  # frame number of the last alternation
-    t_ok: float = float("-inf")  # arrival of the last accepted frame (its receive stamp, else node time)
+    t_ok: float = float("-inf")  # arrival of the last accepted frame
     early: bool = False  # the last accepted frame came early (EARLY_PERIODS) after the one before it
 
 
@@ -103,17 +106,20 @@ class IntrusionMonitor:
         """Judge a frame of ``name`` after its E2E verdict ``state`` at node time ``t``; returns the
         finding's text (a new intrusion) or None. Call for every frame of the messages the node receives.
         ``stamp``: the time to report a finding at (scenario time), if not ``t``; ``rx_stamp``: the frame's
-        receive stamp, kept with a finding to name the frame and, when given, the arrival time the gaps of the
-        first-conflict rule are measured on (a node that drains a backlog handles frames tens of ms after
-        they came, and its node time ``t`` then squeezes their gaps)."""
+        receive stamp, kept with a finding to name the frame."""
         seq = self._seq.setdefault(name, _Sequence())
-        arrival = rx_stamp if rx_stamp else t
         seq.frames += 1
         period = self.periods_s.get(name, 0.001)
         frame = (counter, bytes(data), rx_stamp)
         if state is E2EState.OK:
             found = None
-            if seq.conflict_at is not None and seq.frames - seq.conflict_at <= WINDOW_FRAMES:
+            # an alternation: a conflict, then (within WINDOW_FRAMES) a frame that goes on from the one accepted
+            # before the conflict: a second sequence interleaved with the first. (Lost frames make a counter
+            # jump forward, which mod 16 can look "behind"; the next frame then goes on from the jump, not
+            # from the frame before it: no alternation.)
+            if seq.conflict_at is not None and seq.frames - seq.conflict_at <= WINDOW_FRAMES and \
+                    counter is not None and seq.counter is not None and \
+                    1 <= (counter - seq.counter) % COUNTER_MODULO <= MAX_DELTA_COUNTER:
                 if seq.frames - seq.alternation_at > MEMORY_FRAMES:
                     seq.alternations = 0
                 seq.alternations += 1
@@ -122,17 +128,19 @@ class IntrusionMonitor:
                     found = self._found(name, t, f"accepted frames alternate with conflicting ones "
                                                  f"(counter {counter})", stamp, frame)
             seq.counter, seq.data, seq.conflict_at = counter, bytes(data), None
-            seq.early, seq.t_ok = arrival - seq.t_ok < EARLY_PERIODS * period, arrival
+            seq.early, seq.t_ok = t - seq.t_ok < EARLY_PERIODS * period, t
             return found
         if counter is None or seq.counter is None:
             return None
         behind = (seq.counter - counter) % COUNTER_MODULO
         repeated = state is E2EState.REPEATED and bytes(data) != seq.data
         back = state is E2EState.WRONG_SEQUENCE and 1 <= behind <= MAX_DELTA_COUNTER
+        if repeated and t - seq.t_ok >= WRAP_PERIODS * period:
+            repeated = False  # 15 (or 31...) frames lost: the counter went round once, one sender
         if not (repeated or back):
             return None
         seq.conflict_at = seq.frames
-        if repeated and (seq.early or arrival - seq.t_ok < EARLY_PERIODS * period):
+        if repeated and (seq.early or t - seq.t_ok < EARLY_PERIODS * period):
             seq.early = False
             return self._found(name, t, f"a frame repeats counter {counter} with other data within half a "
                                         "period of another frame", stamp, frame)

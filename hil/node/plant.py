@@ -91,10 +91,12 @@ class PlantNode:
         self.fb_frame: can.Message | None = None  # the latest INV_Feedback frame (None: a fault kept it)
         self.fresh = False  # a valid command answering the latest feedback arrived since the last tick
         self.last_valid_cmd = math.inf
+        self.t_supervised = -math.inf  # the latest node time the command timeout was checked at (tick or skip)
         self.resync_count = 0  # consecutive valid commands while SAFE
         self.stale_cycles = self.stale_commands = self.cmd_e2e_errors = 0
         self.safe_entries: list[float] = []
-        self.safe_after_last_valid: list[float] = []
+        self.safe_after_last_valid: list[float] = []  # node time (in real time: the wall clock's) of each entry
+        self.safe_after_last_valid_sim: list[float] = []  # the same in simulated time: the entry's cycle
         self.resumes: list[float] = []
         self.skips: list[tuple[float, int]] = []  # (scenario time, slots) of each skip
         self.events = EventList()
@@ -151,9 +153,11 @@ class PlantNode:
             return CmdVerdict.REJECTED
         v = decoded.values
         echo = int(v["CurrentCmd_FbEcho"])
-        if (self.fb_counter - echo) % COUNTER_MODULO > MAX_COMMAND_AGE_CYCLES:
-            # E2E-valid but answering old feedback (delayed, or a FAULT-mode zero command): not acted on
-            # and no proof of a live controller
+        if (self.fb_counter - echo) % COUNTER_MODULO > MAX_COMMAND_AGE_CYCLES or \
+                t < self.t_supervised - self.cmd_timeout_s:
+            # E2E-valid but answering old feedback (delayed, or a FAULT-mode zero command), or older than the
+            # command timeout when handled (a backlog drained late: resuming on it would simulate a command
+            # the timeout had refused): not acted on and no proof of a live controller
             self.stale_commands += 1
             self.resync_count = 0
             return CmdVerdict.STALE
@@ -168,6 +172,8 @@ class PlantNode:
         fresh = echo == self.fb_counter
         if fresh:
             self.fresh = True
+        if v["CurrentCmd_Enable"]:  # this feedback's answer (also while SAFE: a resync counts the same way)
+            self.answer = (self._answered_serial(echo), (float(v["CurrentCmd_IqRef"]), float(v["CurrentCmd_IdRef"])))
         model = self.model
         if model.state == InverterState.SAFE:
             if not v["CurrentCmd_Enable"]:  # a controller's safe command (FAULT, INIT, STANDBY) asks for no
@@ -181,8 +187,6 @@ class PlantNode:
             self.resumes.append(t_sim)
             self._event(t_sim, f"inverter RUN again after {self.resync_count} valid commands")
         model.latch(float(v["CurrentCmd_IqRef"]), float(v["CurrentCmd_IdRef"]), bool(v["CurrentCmd_Enable"]))
-        if v["CurrentCmd_Enable"]:
-            self.answer = (self._answered_serial(echo), (float(v["CurrentCmd_IqRef"]), float(v["CurrentCmd_IdRef"])))
         return CmdVerdict.FRESH if fresh else CmdVerdict.LATCHED
 
     def _answered_serial(self, echo: int) -> int:
@@ -250,6 +254,7 @@ class PlantNode:
         if len(self.skips) < 10_000:
             self.skips.append((self.t_sim(first), stop - first))
         for j in range(first, stop):
+            self.t_supervised = max(self.t_supervised, self.t_sim(j))
             if self._timed_out(self.t_sim(j)):
                 self.k_now = j
                 self._enter_safe(j, self.t_sim(j), f"no valid command for {self.cmd_timeout_s * 1e3:g} ms "
@@ -262,6 +267,7 @@ class PlantNode:
         model = self.model
         if k == 0:  # the timeout runs from the first cycle on
             self.last_valid_cmd = t
+        self.t_supervised = max(self.t_supervised, t)
         if k > 0 and not self.fresh and model.state == InverterState.RUN:
             self.stale_cycles += 1
         if self._timed_out(t):
@@ -276,6 +282,7 @@ class PlantNode:
         t_sim = self.t_sim(k)
         self.safe_entries.append(t_sim)
         self.safe_after_last_valid.append(t - self.last_valid_cmd)
+        self.safe_after_last_valid_sim.append(t_sim - self.last_valid_cmd)
         self._event(t_sim, f"{why}: SAFE (gates blocked, torque 0)")
 
     def _intrusion(self, finding: str | None, t: float) -> None:
@@ -339,6 +346,7 @@ class PlantNode:
             "unknown_frames": self.tracker.unknown_frames,
             "safe_state_entries_s": self.safe_entries, "resumes_s": self.resumes,
             "safe_after_last_valid_command_s": self.safe_after_last_valid,
+            "safe_after_last_valid_command_sim_s": self.safe_after_last_valid_sim,
             "events": self.events.to_list(),
             **self.intrusion.stats(), **self.tracker.secoc_stats(),
         }

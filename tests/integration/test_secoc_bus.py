@@ -99,3 +99,57 @@ def test_replayed_genuine_frames_are_never_acted_on_and_every_one_is_counted(dae
     assert replays > 100
     assert plant["secoc"]["rejected"] == {"freshness": replays}
     assert plant["intrusions"] == [], plant["events"]  # refused at the door: no reaction
+
+
+def _hil(*args: str, timeout: float) -> "subprocess.CompletedProcess[str]":
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "hil.cli.main", *args], cwd=ROOT, capture_output=True,
+                          text=True, timeout=timeout)
+
+
+@pytest.mark.timeout(240)
+def test_an_authenticated_hil_run_equals_hil_sim_with_the_same_key_and_a_keyless_spoofer_changes_nothing(
+        daemons, bus_spec, tmp_path):
+    # `hil run --lockstep --secoc-key` (both daemons on the authenticated profile) with a keyless spoofer on
+    # the bus the whole time, against `hil sim --secoc-key` (the nodes in-process, sealing and verifying every
+    # frame with the same key): the same signals, bit for bit, so the spoofer was never acted on
+    key, wrong = _keys(tmp_path)
+    rogue = daemons.start("fault", "spoof-valid", "--bus", bus_spec, "--secoc-key", str(wrong), "--message",
+                          "MCU_CurrentCmd", "--after", "200", "--duration", "120", "--count", "100000")
+    wait_for(lambda: "listening" in daemons.stderr("fault"), 60, "the rogue node's start")
+    run = _hil("run", "paper-load-step", "--lockstep", "--bus", bus_spec, "--secoc-key", str(key), "--no-rrd",
+               "--no-twin", "--out", str(tmp_path / "run"), timeout=180)
+    daemons.stop(rogue)
+    assert run.returncode == 0, run.stderr
+    sim = _hil("sim", "paper-load-step", "--secoc-key", str(key), "--out", str(tmp_path / "sim"), "--json",
+               timeout=120)
+    assert sim.returncode == 0, sim.stderr
+    assert json.loads(sim.stdout)["sim_path"] == "nodes"  # sealed and verified, not the compiled loop
+    from hil.record.signals import load
+
+    got, ref = load(tmp_path / "run" / "signals.npz"), load(tmp_path / "sim" / "signals.npz")
+    assert set(got) == set(ref) and len(ref["t"]) == 2000
+    for name in ref:
+        np.testing.assert_array_equal(got[name], ref[name], err_msg=name)
+    assert not np.any(np.isclose(got["iq_ref"], -40.0))
+    # the run was on the authenticated profile, and every rogue frame in the plant's CAN log was refused
+    plant = json.loads((tmp_path / "run" / "plant.json").read_text())
+    rogue_frames = [d for d in _commands(tmp_path / "run" / "bus.log")
+                    if DB.decode_message(CMD, d)["CurrentCmd_IqRef"] == pytest.approx(-40.0)]
+    assert len(rogue_frames) > 100, "the rogue's frames are not in the run's CAN log"
+    assert plant["secoc"]["rejected"] == {"mac": len(rogue_frames)}
+    assert plant["intrusions"] == [] and plant["safe_state_entries_s"] == []
+
+
+def test_hil_run_and_hil_sim_refuse_a_bad_key_in_one_line_before_any_work(tmp_path):
+    bad = tmp_path / "short.key"
+    bad.write_text("0011\n")
+    for cmd in (["run", "paper-load-step", "--lockstep", "--out", str(tmp_path / "run")],
+                ["sim", "paper-load-step"]):
+        done = _hil(*cmd, "--secoc-key", str(bad), timeout=60)
+        assert done.returncode == 2 and "Traceback" not in done.stderr, done.stderr
+        lines = done.stderr.strip().splitlines()
+        assert len(lines) == 1 and "--secoc-key" in lines[0], lines
+    assert not (tmp_path / "run").exists() or not any((tmp_path / "run").iterdir())

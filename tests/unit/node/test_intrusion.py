@@ -127,16 +127,10 @@ def test_the_detection_window_is_counted_in_cycles_of_the_victim_message_whateve
     assert genuine_between <= DETECTION_WINDOW_CYCLES, (seed, genuine_between, hit)
 
 
-def test_a_backlog_handled_late_is_judged_on_its_receive_stamps_not_on_the_handling_time():
-    # one sender; 16 frames lost (the kernel dropped them from a full queue), so the next frame repeats the
-    # counter of the last one with other data. Handled 0.1 ms apart after a stall (node time), they came 16
-    # periods apart (receive stamps): one sender, no intrusion
-    checker, mon = E2EChecker(0.005, MAX_DELTA_COUNTER), IntrusionMonitor()
-    frames = [(k, k % COUNTER_MODULO, bytes([k % 256, 1])) for k in range(20)] + \
-             [(k, k % COUNTER_MODULO, bytes([k % 256, 1])) for k in range(36, 40)]
-    found = []
-    for i, (k, counter, data) in enumerate(frames):
-        t_node = 0.100 + i * 1e-4 if k >= 10 else k * CYCLE  # frames 10.. handled late, in a burst
-        state = checker.check(counter, True, True, t_node)
-        found.append(mon.on_checked("MCU_CurrentCmd", state, counter, data, t_node, rx_stamp=1000.0 + k * CYCLE))
-    assert found == [None] * len(frames), [f for f in found if f]
+@pytest.mark.parametrize("lost", [12, 13, 14, 15])
+def test_lost_frames_whose_counter_jump_looks_behind_are_no_alternation(lost):
+    # a flood makes the kernel drop frames: a jump of 13..15 counts is, mod 16, 1..3 "behind" the last
+    # accepted frame (a conflict), but the next frame goes on from the jump, not from the frame before it
+    keep = [k for k in range(200) if not any(s < k <= s + lost for s in range(20, 200, lost + 4))]
+    _, found = feed([(k * CYCLE, k % COUNTER_MODULO, bytes([k % 256, 1])) for k in keep])
+    assert found == [], found

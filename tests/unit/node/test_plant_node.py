@@ -157,3 +157,37 @@ def test_the_safe_command_after_an_answer_to_the_same_feedback_is_taken(rig):
     rec = node.trimmed_record()
     assert list(rec["iq_ref"][1:4]) == [12.5, 0.0, 20.0]
     assert node.stats()["second_answers_rejected"] == 0 and node.stats()["intrusions"] == []
+
+
+def test_commands_older_than_the_timeout_when_handled_never_resume_the_drive(rig):
+    # a stall: the plant catches up 20 slots in simulated time (SAFE at timeout + 1 cycle), then drains the
+    # commands that queued meanwhile. Those that arrived more than the timeout before the latest supervised
+    # slot are refused (resuming on them would simulate commands the timeout had refused); the newest resume
+    node, ctrl = rig
+    for k in range(10):
+        cycle(node, k, lambda e: [ctrl.command(e)])
+    echo = node.fb_counter
+    node.skip(10, 30)
+    assert node.state == InverterState.SAFE and node.stats()["safe_state_entries_s"] == [pytest.approx(0.015)]
+    old = [node.on_frame(ctrl.command(echo), t) for t in (0.012, 0.018, 0.0235)]
+    assert old == [CmdVerdict.STALE] * 3 and node.state == InverterState.SAFE
+    new = [node.on_frame(ctrl.command(echo), t) for t in (0.025, 0.027, 0.029)]
+    assert new == [CmdVerdict.RESYNC, CmdVerdict.RESYNC, CmdVerdict.FRESH] and node.state == InverterState.RUN
+    cycle(node, 30, lambda e: [ctrl.command(e)])
+    sim = node.stats()["safe_after_last_valid_command_sim_s"]
+    assert all(dt <= TIMEOUT + CYCLE + 1e-12 for dt in sim), sim
+
+
+def test_a_second_answer_while_safe_never_counts_towards_resuming(rig):
+    # SAFE, the controller answering again (resync): a rogue's enabled answer after each genuine one must
+    # neither count towards the resync nor be the command the plant resumes with
+    node, ctrl = rig
+    for k in range(20):
+        cycle(node, k, lambda e: [ctrl.command(e)] if k < 5 else [])
+    assert node.state == InverterState.SAFE
+    _, v = cycle(node, 20, lambda e: [ctrl.command(e), ctrl.command(e, iq=-40.0)])
+    assert v == [CmdVerdict.RESYNC, CmdVerdict.STALE]
+    assert node.stats()["second_answers_rejected"] == 1 and node.stats()["intrusions"]
+    for k in range(21, 80):
+        cycle(node, k, lambda e: [ctrl.command(e), ctrl.command(e, iq=-40.0)])
+    assert -40.0 not in node.trimmed_record()["iq_ref"]
