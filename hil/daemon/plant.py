@@ -149,7 +149,7 @@ class PlantDaemon(DaemonBase):
             # slept for: go on from the slot the clock is in, counting the ones passed over
             tick = loop.catch_up(loop.wait())
             node.skip(k_done + 1, min(tick.k, n))  # missed slots first, supervised in their own (simulated) time
-            self._drain() if k_done >= 0 else self._discard_backlog()
+            self._drain() if k_done >= 0 else self._discard_backlog(RX_BUDGET_CYCLES * node.cycle_s)
             # a pause since the wake (catch-up, drain, a stall): the frame goes out for the slot the clock is
             # in now, never a slot late; its Fb_Slot names the slot (the scenario itself
             # starts with cycle 0, however long the first drain of frames queued before it took)
@@ -217,16 +217,20 @@ class PlantDaemon(DaemonBase):
             id_status = self.codec.frame_id("MCU_Status")
             self._wait_for_peer(lambda m: m.arbitration_id == id_status, None, self.s.wait_peer_s)
         self._apply_rt()
+        self._discard_backlog(BACKLOG_DISCARD_S)
         self.t_start = time.monotonic()
         if self.s.started_file is not None:
             self.s.started_file.write_text(f"{time.time():.6f}\n")
 
-    def _discard_backlog(self) -> None:
+    def _discard_backlog(self, budget_s: float) -> None:
         """Frames queued before cycle 0 (the controller's cyclic commands while the real-time set-up, mlockall
-        above all, took its ~0.1 s) answer no feedback of this run: logged and counted, never acted on. Left in the socket, the bounded per-cycle drain would take them for commands, one budget per
-        cycle, and the fresh ones behind them would miss the command timeout: SAFE at t = 5-6 ms."""
+        above all, took its ~0.1 s) answer no feedback of this run: logged and counted, never acted on. Left
+        in the socket, the bounded per-cycle drain would take them for commands, one budget per cycle, and the
+        fresh ones behind them would miss the command timeout (SAFE at t = 5-6 ms). Done before the scenario
+        clock starts (the bulk, up to ``budget_s``) and again in cycle 0 within the per-cycle receive budget,
+        so cycle 0's feedback goes out on time: the controller's clock takes the plant's cycle 0 from it."""
         assert self.bus is not None
-        until = time.monotonic() + BACKLOG_DISCARD_S
+        until = time.monotonic() + budget_s
         for _ in range(BACKLOG_DISCARD_FRAMES):
             if time.monotonic() > until or (msg := self.bus.recv(0.0)) is None:
                 break

@@ -41,6 +41,8 @@ CTRL_MESSAGES = ("MCU_CurrentCmd", "MCU_Status", "MCU_Timing", "MCU_Diag")
 #: what a controller commands without valid feedback: zero current, gates disabled
 SAFE_COMMAND = {"CurrentCmd_IqRef": 0.0, "CurrentCmd_IdRef": 0.0, "CurrentCmd_Enable": 0}
 _TIME_EPS = 1e-9
+#: until this many sure frames set the origin, it may be late by up to ORIGIN_SLACK_CYCLES slots
+ORIGIN_SETTLED_FRAMES, ORIGIN_SLACK_CYCLES = 8, 3
 
 
 class CycleTracker:
@@ -55,6 +57,8 @@ class CycleTracker:
     slots past that k, the largest candidate not after the arrival is taken if the frame landed in that
     candidate's slot or the next one (the plant slept through the skipped slots and sent promptly), otherwise
     the counter's candidate stands (the frame itself was held back between the plant's wake and its send).
+    Until a few frames have set the origin (the first feedback may itself have gone out late), the arrival
+    is allowed to lie up to ``ORIGIN_SLACK_CYCLES`` slots short of the candidate's.
     """
 
     def __init__(self, cycle_s: float, *, use_clock: bool) -> None:
@@ -63,6 +67,7 @@ class CycleTracker:
         self.k = -1
         self.last_counter: int | None = None
         self.origin: float | None = None  # node time of the plant's cycle 0 (this node's cycle count)
+        self.anchors = 0  # frames the origin was taken from (the earliest of them counts)
 
     def on_feedback(self, counter: int, t: float, *, slot: int = 0, in_sequence: bool = True) -> int:
         """Fold in a feedback frame with good CRC and DLC that arrived at ``t``; returns k.
@@ -82,7 +87,10 @@ class CycleTracker:
             sure = in_sequence
             k_clock = self._clock_cycle(t)
             if k_clock is not None and k_clock >= k + COUNTER_MODULO:
-                late = k + (k_clock - k) // COUNTER_MODULO * COUNTER_MODULO
+                # the origin may still be late by a few slots (the first feedback itself sent late):
+                # the clock's cycle then lies up to ORIGIN_SLACK slots short of the frame's
+                slack = ORIGIN_SLACK_CYCLES if self.anchors < ORIGIN_SETTLED_FRAMES else 0
+                late = k + (k_clock + slack - k) // COUNTER_MODULO * COUNTER_MODULO
                 if k_clock - late <= 1 or not in_sequence:
                     k = late
                 sure = False
@@ -99,6 +107,7 @@ class CycleTracker:
         return int((t - self.origin) / self.cycle_s + _TIME_EPS)
 
     def _anchor(self, t: float) -> None:
+        self.anchors += 1
         origin = t - self.k * self.cycle_s
         if self.origin is None or origin < self.origin:
             self.origin = origin

@@ -296,7 +296,8 @@ def test_controller_record_stays_on_the_plant_cycle_grid(frozen_run, frozen):
 
     Checked frame by frame: the speed the controller recorded for k is the plant's true speed of cycle k
     quantised as INV_Feedback carries it (0.0625 rpm/bit), k only moves forward, and the last feedback (of
-    cycle 1999) is recorded as k = 1999. A k off by 16 means the 4-bit counter was unwrapped wrongly.
+    cycle 1999, or of the last cycle the plant did not skip) is recorded with its cycle. A k off by 16 means
+    the slot number was unwrapped wrongly.
     """
     out = frozen_run(frozen)
     plant = json.loads((out / "plant.json").read_text())
@@ -319,7 +320,12 @@ def test_controller_record_stays_on_the_plant_cycle_grid(frozen_run, frozen):
                     f"of cycle k {speed_true[k[i]]:.4f} rpm (matching cycles at k{near[:4]}); plant skipped "
                     f"{plant['deadline_misses']} slots, k jumps {sorted(set(steps[steps > 1].tolist()))}",
                     pytrace=False)
-    assert k[-1] == n - 1, f"controller's last k {k[-1]}, plant's last cycle {n - 1}"
+    # the plant's last feedback is of its last cycle unless it skipped the slots at the end (a loaded host:
+    # "the scenario's end passed during the pause", simulated, unsent)
+    skipped = {round(s["t"] / CYCLE_S) + i for s in plant["skipped_slots"] for i in range(s["n"])}
+    last_sent = max(set(range(n)) - skipped)
+    assert k[-1] == last_sent, (f"controller's last k {k[-1]}, the plant's last feedback was of cycle {last_sent} "
+                                f"(its last cycle {n - 1}, {len(skipped)} slots skipped)")
 
 
 @pytest.mark.timeout(60)

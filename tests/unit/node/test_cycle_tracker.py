@@ -111,3 +111,12 @@ def test_the_first_frame_after_skipped_slots_is_counted_from_the_plant_s_cycle_0
     frames = [(2, 0, LATENCY)] + steady(3, 1, 10)
     assert feed(tr, frames) == [k for k, *_ in frames]
     assert tr.origin == pytest.approx(ORIGIN + LATENCY)
+
+
+def test_a_long_skip_right_after_a_late_first_frame_is_counted():
+    """Under heavy contention the plant's cycle-0 frame went out 3 ms late and the plant then skipped
+    slots 1..34: the origin, taken from the late first frame, is 3 slots late; the slot number still
+    places the next frame at 35, not 19."""
+    tr = CycleTracker(CYCLE, use_clock=True)
+    frames = [(0, 0, 3e-3), (35, 1, LATENCY)] + steady(36, 2, 10)
+    assert feed(tr, frames) == [k for k, *_ in frames]
