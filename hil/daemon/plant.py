@@ -141,7 +141,8 @@ class PlantDaemon(DaemonBase):
     # ------------------------------------------------------------------------------------------ loops
     def _run_realtime(self) -> None:
         assert self.bus is not None
-        loop = self.loop = DeadlineLoop(self.node.cycle_s, MonotonicClock())
+        assert self.loop is not None  # made in _start
+        loop = self.loop
         bus, node = self.bus, self.node
         n, k_done = node.n_cycles, -1
         while k_done < n - 1:
@@ -217,6 +218,8 @@ class PlantDaemon(DaemonBase):
             id_status = self.codec.frame_id("MCU_Status")
             self._wait_for_peer(lambda m: m.arbitration_id == id_status, None, self.s.wait_peer_s)
         self._apply_rt()
+        if not self.s.lockstep:  # its statistics' buffers (24 MB, locked) are touched now, not before cycle 0
+            self.loop = DeadlineLoop(self.node.cycle_s, MonotonicClock())
         self._discard_backlog(BACKLOG_DISCARD_S)
         self.t_start = time.monotonic()
         if self.s.started_file is not None:
