@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -181,15 +182,22 @@ class PlantDaemon(DaemonBase):
     def _drain(self) -> None:
         """The end of the last cycle; bounded in frames and time, so a flood can't hold back the tick (and its
         safe-state check)."""
+        if self._receive(RX_BUDGET_CYCLES * self.node.cycle_s, MAX_RX_PER_CYCLE,
+                         lambda msg: self._handle(msg, self._now())):
+            self.drain_capped += 1
+
+    def _receive(self, budget_s: float, limit: int, handle: Callable[[can.Message], None]) -> bool:
+        """Hand queued frames to ``handle`` for at most ``budget_s`` and ``limit`` frames; True if a bound
+        stopped it with frames possibly still queued."""
         assert self.bus is not None
-        until = time.monotonic() + RX_BUDGET_CYCLES * self.node.cycle_s
-        for n_rx in range(MAX_RX_PER_CYCLE + 1):
-            if n_rx == MAX_RX_PER_CYCLE or time.monotonic() > until:
-                self.drain_capped += 1
-                break
+        until = time.monotonic() + budget_s
+        for _ in range(limit):
+            if time.monotonic() > until:
+                return True
             if (msg := self.bus.recv(0.0)) is None:
-                break
-            self._handle(msg, self._now())
+                return False
+            handle(msg)
+        return True
 
     def _run_lockstep(self) -> None:
         assert self.bus is not None
@@ -232,14 +240,12 @@ class PlantDaemon(DaemonBase):
         fresh ones behind them would miss the command timeout (SAFE at t = 5-6 ms). Done before the scenario
         clock starts (the bulk, up to ``budget_s``) and again in cycle 0 within the per-cycle receive budget,
         so cycle 0's feedback goes out on time: the controller's clock takes the plant's cycle 0 from it."""
-        assert self.bus is not None
-        until = time.monotonic() + budget_s
-        for _ in range(BACKLOG_DISCARD_FRAMES):
-            if time.monotonic() > until or (msg := self.bus.recv(0.0)) is None:
-                break
-            self.pre_start_frames += 1
-            self.rx_frames += 1
-            self.log_rx(msg)
+        self._receive(budget_s, BACKLOG_DISCARD_FRAMES, self._discard)
+
+    def _discard(self, msg: can.Message) -> None:
+        self.pre_start_frames += 1
+        self.rx_frames += 1
+        self.log_rx(msg)
 
     # ------------------------------------------------------------------------------------------ outputs
     def node_stats(self) -> dict[str, Any]:
